@@ -1,0 +1,151 @@
+"""The N-stage cascade cost-volume network, composed from the parts in this package."""
+from __future__ import annotations
+
+from collections.abc import Callable
+from contextlib import AbstractContextManager
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .features import FeaturePyramid, LightBackbone, ResNetBackbone
+from .hypotheses import local_spread, residual_hypotheses, uniform_hypotheses, volume_hypotheses
+from .presets import Preset, StageSpec
+from .regression import confidence, soft_argmin
+from .regularization import CostAggregation2D, CostRegularization
+from .timing import untimed
+from .upsampling import ConvexUpsampler
+from .volumes import concatenation, groupwise_correlation
+from .warping import warp_right
+
+Timer = Callable[[str], AbstractContextManager]
+
+
+@dataclass
+class StageOutput:
+    """One stage's result. Disparities in full-resolution pixels.
+
+    disparity: B x 1 x h x w at the stage's resolution; full: B x 1 x H x W;
+    probability, hypotheses: B x D x h x w; aux_full: full-resolution disparities of the
+    extra training heads (empty at inference).
+    """
+
+    disparity: torch.Tensor
+    full: torch.Tensor
+    probability: torch.Tensor
+    hypotheses: torch.Tensor
+    aux_full: list[torch.Tensor]
+
+
+@dataclass
+class CascadeOutput:
+    """All stages coarse to fine; ``disparity`` and ``confidence`` are B x 1 x H x W."""
+
+    stages: list[StageOutput]
+    disparity: torch.Tensor
+    confidence: torch.Tensor
+
+
+class CascadeStage(nn.Module):
+    """Cost volume at the stage's hypotheses, 3D regularisation, soft-argmin, upsampling."""
+
+    def __init__(self, spec: StageSpec) -> None:
+        super().__init__()
+        self.spec = spec
+        if spec.aggregation == "2d":
+            self.regularization: nn.Module = CostAggregation2D(
+                spec.volume_channels, spec.volume_planes, spec.channels, spec.regularization_channels,
+                spec.hourglasses, spec.planes)
+        else:
+            self.regularization = CostRegularization(spec.volume_channels, spec.regularization_channels,
+                                                     spec.hourglasses)
+        self.upsampler = ConvexUpsampler(spec.channels, spec.stride)
+
+    def cost_volume(self, left: tuple[torch.Tensor, torch.Tensor | None],
+                    right: tuple[torch.Tensor, torch.Tensor | None], planes: torch.Tensor) -> torch.Tensor:
+        """Features per view (B x C x h x w, concat B x Cc x h x w) and volume planes
+        B x Dv x h x w in this stage's pixels -> volume B x (G + 2Cc) x Dv x h x w."""
+        spec = self.spec
+        sources = ([right[0]] if spec.groups else []) + ([right[1]] if spec.concat else [])
+        warped, valid = warp_right(torch.cat(sources, dim=1) if len(sources) > 1 else sources[0], planes)
+        parts = []
+        if spec.groups:
+            parts.append(groupwise_correlation(left[0], warped[:, :spec.channels], spec.groups))
+        if spec.concat:
+            parts.append(concatenation(left[1], warped[:, -spec.concat:], valid))
+        return torch.cat(parts, dim=1) if len(parts) > 1 else parts[0]
+
+    def forward(self, left: tuple[torch.Tensor, torch.Tensor | None],
+                right: tuple[torch.Tensor, torch.Tensor | None], hypotheses: torch.Tensor,
+                all_heads: bool = False) -> StageOutput:
+        """hypotheses: B x D x h x w in full-resolution pixels."""
+        spec = self.spec
+        b, d, h, w = hypotheses.shape
+        if d != spec.planes or left[0].shape[-2:] != (h, w):
+            raise ValueError(f"stage expects {spec.planes} hypotheses at the features' size "
+                             f"{tuple(left[0].shape[-2:])}, got {tuple(hypotheses.shape)}")
+        planes = volume_hypotheses(hypotheses, spec.upsample_planes) / spec.stride
+        volume = self.cost_volume(left, right, planes)
+        if spec.aggregation == "2d":
+            scores = self.regularization(volume, left[0], all_heads)
+        else:
+            scores = self.regularization(volume, all_heads)
+        if scores[0].shape[1] != d:
+            scores = [F.interpolate(s.unsqueeze(1), size=(d, h, w), mode="trilinear",
+                                    align_corners=False).squeeze(1) for s in scores]
+        results = [soft_argmin(s, hypotheses) for s in scores]
+        fulls = [self.upsampler(disp, left[0]) for disp, _ in results]
+        disparity, probability = results[-1]
+        return StageOutput(disparity, fulls[-1], probability, hypotheses, fulls[:-1])
+
+
+class CascadeStereo(nn.Module):
+    """Feature pyramid plus stages; stage k+1 refines around stage k's prediction."""
+
+    def __init__(self, preset: Preset, features: FeaturePyramid, stages: list[CascadeStage]) -> None:
+        super().__init__()
+        self.preset = preset
+        self.features = features
+        self.stages = nn.ModuleList(stages)
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float | None = None,
+                timer: Timer = untimed, all_heads: bool = False) -> CascadeOutput:
+        """left, right: B x 3 x H x W in [0, 1], H and W multiples of preset.input_multiple."""
+        multiple = self.preset.input_multiple
+        if left.shape != right.shape or left.dim() != 4 or left.shape[1] != 3:
+            raise ValueError(f"expected left and right B x 3 x H x W alike, got "
+                             f"{tuple(left.shape)} and {tuple(right.shape)}")
+        if left.shape[-2] % multiple or left.shape[-1] % multiple:
+            raise ValueError(f"input size {tuple(left.shape[-2:])} is not a multiple of {multiple}; pad first")
+        max_disparity = float(max_disparity or self.preset.max_disparity)
+        batch = left.shape[0]
+        with timer("features"):
+            pyramid = self.features(torch.cat([left, right], dim=0))
+        outputs: list[StageOutput] = []
+        for k, (stage, (feat, concat)) in enumerate(zip(self.stages, pyramid)):
+            with timer(f"stage{k + 1}"):
+                spec = stage.spec
+                lf = (feat[:batch], None if concat is None else concat[:batch])
+                rf = (feat[batch:], None if concat is None else concat[batch:])
+                if k == 0:
+                    hypotheses = uniform_hypotheses(spec.planes, max_disparity / spec.planes, feat[:batch])
+                else:
+                    center = F.avg_pool2d(outputs[-1].full.detach(), spec.stride)
+                    spread = local_spread(center) if spec.spread else None
+                    hypotheses = residual_hypotheses(center, spec.planes, spec.interval, max_disparity, spread)
+                outputs.append(stage(lf, rf, hypotheses, all_heads))
+        last = outputs[-1]
+        radius = max(1.0, self.stages[-1].spec.interval)
+        conf = confidence(last.probability, last.hypotheses, last.disparity, radius)
+        conf = F.interpolate(conf, size=left.shape[-2:], mode="bilinear", align_corners=False)
+        return CascadeOutput(outputs, last.full, conf.clamp(0.0, 1.0))
+
+
+def build_model(preset: Preset) -> CascadeStereo:
+    """Compose the network a preset describes."""
+    backbones = {"gwcnet": lambda: ResNetBackbone(spp=False), "psmnet": lambda: ResNetBackbone(spp=True),
+                 "light": LightBackbone}
+    features = FeaturePyramid(backbones[preset.backbone](), [s.stride for s in preset.stages],
+                              [s.channels for s in preset.stages], [s.concat for s in preset.stages])
+    return CascadeStereo(preset, features, [CascadeStage(s) for s in preset.stages])

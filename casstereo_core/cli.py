@@ -1,0 +1,122 @@
+"""The `casstereo` command line: infer, info, eval, train, demo."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .presets import PresetError
+
+
+class CliError(Exception):
+    """An expected failure: reported as one line, exit status 2."""
+
+
+def _add_model_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--weights", help="weights file (default: the shipped weights of --preset)")
+    parser.add_argument("--preset", help="preset name (default: the shipped default)")
+    parser.add_argument("--device", default="cpu", help="cpu, cuda or auto (default: cpu)")
+    parser.add_argument("--precision", default="fp32", choices=["fp32", "fp16", "bf16"])
+
+
+def load_estimator(args: argparse.Namespace):
+    """The estimator the model arguments name (trained weights only)."""
+    from .estimator import StereoEstimator
+    return StereoEstimator.from_pretrained(weights=args.weights, preset=args.preset,
+                                           device=args.device, precision=args.precision)
+
+
+def cmd_infer(args: argparse.Namespace) -> int:
+    """Disparity of one pair: PFM or KITTI 16-bit PNG, plus a colourised PNG beside it."""
+    from .imageio import colorize_disparity, read_image, write_kitti_png, write_pfm, write_png
+    out = Path(args.output)
+    if out.suffix.lower() not in (".pfm", ".png"):
+        raise CliError(f"output {out} must end in .pfm or .png")
+    if not out.parent.is_dir():
+        raise CliError(f"output folder {out.parent} does not exist")
+    left, right = read_image(args.left), read_image(args.right)
+    estimator = load_estimator(args)
+    result = estimator.predict(left, right, max_disparity=args.max_disparity, scale=args.scale)
+    if out.suffix.lower() == ".pfm":
+        write_pfm(out, result.disparity)
+    else:
+        write_kitti_png(out, result.disparity)
+    color = out.with_name(out.stem + ".color.png")
+    write_png(color, colorize_disparity(result.disparity, args.max_disparity))
+    timings = ", ".join(f"{k} {v:.0f} ms" for k, v in result.timings_ms.items())
+    print(f"wrote {out} and {color} ({timings})")
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    """Print a weights file's preset and provenance."""
+    from .weights import read_weights
+    tensors, preset, metadata = read_weights(args.weights)
+    count = sum(t.numel() for t in tensors.values())
+    print(f"file: {args.weights}")
+    print(f"preset: {preset.name} ({preset.description})")
+    print(f"parameters: {count:,} in {len(tensors)} tensors")
+    for key in sorted(metadata):
+        if key in ("format", "preset"):
+            continue
+        value = metadata[key]
+        try:
+            value = json.dumps(json.loads(value), indent=2, sort_keys=True)
+        except (json.JSONDecodeError, TypeError):
+            pass
+        print(f"{key}: {value}")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from .demo import run_demo
+    return run_demo(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="casstereo", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    infer = sub.add_parser("infer", help="disparity of one rectified pair")
+    infer.add_argument("left")
+    infer.add_argument("right")
+    infer.add_argument("-o", "--output", required=True, help="OUT.pfm or OUT.png (KITTI uint16, x256)")
+    infer.add_argument("--max-disparity", type=float, default=None)
+    infer.add_argument("--scale", type=float, default=1.0, help="run the network at this resolution factor")
+    _add_model_arguments(infer)
+    infer.set_defaults(func=cmd_infer)
+
+    info = sub.add_parser("info", help="print a weights file's preset and provenance")
+    info.add_argument("weights")
+    info.set_defaults(func=cmd_info)
+
+    demo = sub.add_parser("demo", help="run the shipped model on a synthetic pair, write PNGs")
+    demo.add_argument("--out", default="out/demo")
+    _add_model_arguments(demo)
+    demo.set_defaults(func=cmd_demo)
+
+    from . import evaluate, train
+    ev = sub.add_parser("eval", help="accuracy against ground truth, beside tuned SGBM")
+    evaluate.add_arguments(ev)
+    ev.set_defaults(func=evaluate.run)
+    tr = sub.add_parser("train", help="train a preset on procedural stereo scenes")
+    train.add_arguments(tr)
+    tr.set_defaults(func=train.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (CliError, PresetError, ValueError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

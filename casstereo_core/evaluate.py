@@ -1,0 +1,344 @@
+"""Evaluation of stereo methods on pairs with ground truth, and `casstereo eval`.
+
+A method is anything with `predict(left, right)` returning an object with an
+HxW `.disparity` (NaN where invalid).  When a pair's dataset gives a disparity
+bound, methods whose `predict` takes a `max_disparity` keyword (the network
+estimator and SGBM) receive it, so each searches the range the data needs.  Scores are dense: holes are filled
+from the nearest valid background neighbour before scoring (see metrics.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import itertools
+import json
+import math
+import re
+import statistics
+import sys
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from .imageio import colorize_disparity, colorize_error, write_bytes_atomic, write_png
+from .metrics import MetricAccumulator, fill_holes_background
+from .progress import progress
+from .realdata import PairRecord, SkippedPair, iter_pairs
+from .sgbm import SGBM
+
+COLUMNS = (("epe", "EPE"), ("bad1", "bad-1 (%)"), ("bad2", "bad-2 (%)"), ("bad3", "bad-3 (%)"),
+           ("d1", "D1 (%)"), ("density", "density (%)"), ("time_ms", "time (ms)"))
+PANEL_MAX_TILE_WIDTH = 800
+PANEL_ERROR_MAX = 3.0
+SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, SYNTHETIC_MAX_DISPARITY = 256, 512, 96
+NETWORK_NAME, SGBM_NAME = "casstereo", "SGBM"
+DENSE_NOTE = ("Scores are dense: holes in each method's output are filled from the nearest "
+              "valid background neighbour along the row before scoring; density is the share "
+              "of ground-truth pixels the raw output covered.")
+
+
+@dataclass
+class EvalReport:
+    """Results of evaluate_pairs.
+
+    overall: method -> pixel-weighted metrics plus time_ms (median per pair).
+    per_pair: method -> [(pair name, metrics plus time_ms)] in pair order.
+    """
+
+    methods: list[str]
+    overall: dict[str, dict[str, float]]
+    per_pair: dict[str, list[tuple[str, dict[str, float]]]]
+    pairs: list[str]
+    skipped: list[SkippedPair]
+    panels: list[Path] = field(default_factory=list)
+
+    def note(self) -> str:
+        """The sentence under the table: dense scoring, pair counts, skipped pairs."""
+        skipped = "; ".join(f"{s.name} ({s.reason})" for s in self.skipped)
+        tail = f": {skipped}." if skipped else "."
+        return (f"{DENSE_NOTE} Pixel-weighted over {len(self.pairs)} pairs; time is the median "
+                f"wall-clock time per pair. {len(self.skipped)} pairs skipped{tail}")
+
+    def summary_markdown(self) -> str:
+        """The overall table (rows = methods) and the note under it."""
+        rows = [(name, self.overall[name]) for name in self.methods]
+        return _table("method", rows) + "\n\n" + self.note() + "\n"
+
+    def to_markdown(self) -> str:
+        """Overall table, note, then one per-pair table for each method."""
+        parts = ["# Evaluation", "", self.summary_markdown()]
+        for name in self.methods:
+            parts += [f"## Per pair: {_cell(name)}", "", _table("pair", self.per_pair[name]), ""]
+        return "\n".join(parts)
+
+    def to_json(self) -> str:
+        """Everything in the report as JSON (NaN written as null)."""
+        document = {
+            "dense": True,
+            "pairs": self.pairs,
+            "skipped": [{"name": s.name, "reason": s.reason} for s in self.skipped],
+            "methods": {
+                name: {
+                    "overall": self.overall[name],
+                    "pairs": [{"name": pair, **metrics} for pair, metrics in self.per_pair[name]],
+                }
+                for name in self.methods
+            },
+            "panels": [str(path) for path in self.panels],
+        }
+        return json.dumps(_finite_or_none(document), indent=2) + "\n"
+
+
+def _finite_or_none(value: Any) -> Any:
+    """Copy of a JSON-like structure with NaN/inf floats replaced by None."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {key: _finite_or_none(item) for key, item in value.items()}
+    if isinstance(value, list):
+        return [_finite_or_none(item) for item in value]
+    return value
+
+
+def _cell(text: str) -> str:
+    """Text safe inside a markdown table cell."""
+    return text.replace("|", "\\|")
+
+
+def _number(key: str, value: float) -> str:
+    """A metric formatted for the tables; n/a for NaN."""
+    if not math.isfinite(value):
+        return "n/a"
+    return f"{value:.3f}" if key == "epe" else f"{value:.1f}" if key == "time_ms" else f"{value:.2f}"
+
+
+def _table(first: str, rows: list[tuple[str, dict[str, float]]]) -> str:
+    """A markdown table with one row per (label, metrics)."""
+    lines = ["| " + " | ".join([first, *(title for _, title in COLUMNS)]) + " |",
+             "|---" + "|---:" * len(COLUMNS) + "|"]
+    for label, metrics in rows:
+        cells = [_number(key, metrics.get(key, math.nan)) for key, _ in COLUMNS]
+        lines.append("| " + " | ".join([_cell(label), *cells]) + " |")
+    return "\n".join(lines)
+
+
+def _takes_max_disparity(method: Any) -> bool:
+    """Whether `method.predict` accepts a max_disparity keyword."""
+    try:
+        return "max_disparity" in inspect.signature(method.predict).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+def _predict(method: Any, pair: PairRecord) -> tuple[np.ndarray, float]:
+    """HxW float32 disparity of `method` on `pair`, and its wall-clock time in ms."""
+    options = {}
+    if pair.max_disparity is not None and _takes_max_disparity(method):
+        options["max_disparity"] = pair.max_disparity
+    start = time.perf_counter()
+    result = method.predict(pair.left, pair.right, **options)
+    elapsed_ms = (time.perf_counter() - start) * 1e3
+    disparity = np.asarray(result.disparity, dtype=np.float32)
+    if disparity.shape != pair.disparity.shape:
+        raise ValueError(f"{pair.name}: method output {disparity.shape} differs from "
+                         f"ground truth {pair.disparity.shape}")
+    return disparity, elapsed_ms
+
+
+def evaluate_pairs(methods: dict[str, Any], pairs: Iterable[PairRecord | SkippedPair],
+                   panel_dir: Path | None = None, show_progress: bool = True) -> EvalReport:
+    """Run every method on every pair, score densely, optionally write one panel per pair.
+
+    SkippedPair items are passed through to the report.  Panels are PNGs named
+    after the pair, written atomically into `panel_dir` (created if needed).
+    """
+    if panel_dir is not None:
+        Path(panel_dir).mkdir(parents=True, exist_ok=True)
+    accumulators = {name: MetricAccumulator(dense=True) for name in methods}
+    times: dict[str, list[float]] = {name: [] for name in methods}
+    per_pair: dict[str, list[tuple[str, dict[str, float]]]] = {name: [] for name in methods}
+    report = EvalReport(list(methods), {}, per_pair, [], [])
+    for item in progress(pairs, desc="eval", unit="pair", disable=not show_progress):
+        if isinstance(item, SkippedPair):
+            report.skipped.append(item)
+            continue
+        outputs: dict[str, np.ndarray] = {}
+        for name, method in methods.items():
+            outputs[name], elapsed_ms = _predict(method, item)
+            metrics = accumulators[name].add(item.name, outputs[name], item.disparity)
+            per_pair[name].append((item.name, {**metrics, "time_ms": elapsed_ms}))
+            times[name].append(elapsed_ms)
+        report.pairs.append(item.name)
+        if panel_dir is not None:
+            path = Path(panel_dir) / f"{_file_stem(item.name)}.png"
+            write_png(path, render_panel(item, outputs, {n: per_pair[n][-1][1] for n in methods}))
+            report.panels.append(path)
+    for name in methods:
+        median = statistics.median(times[name]) if times[name] else math.nan
+        report.overall[name] = {**accumulators[name].summary(), "time_ms": median}
+    return report
+
+
+def _file_stem(name: str) -> str:
+    """A pair name made safe as a file name."""
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._") or "pair"
+
+
+def _colour_scale(pair: PairRecord) -> float | None:
+    """Top of the disparity colour scale shared by every map of a pair."""
+    valid = pair.disparity[np.isfinite(pair.disparity) & (pair.disparity > 0)]
+    if valid.size:
+        return float(valid.max())
+    return pair.max_disparity
+
+
+def _label(tile: np.ndarray, text: str) -> np.ndarray:
+    """Write `text` in white with a black outline at the top left of an RGB tile."""
+    scale = max(0.4, tile.shape[1] / 1000)
+    origin = (6, int(8 + 24 * scale))
+    for colour, thickness in (((0, 0, 0), 4), ((255, 255, 255), 1)):
+        cv2.putText(tile, text, origin, cv2.FONT_HERSHEY_SIMPLEX, scale, colour,
+                    thickness, cv2.LINE_AA)
+    return tile
+
+
+def _fit(tile: np.ndarray) -> np.ndarray:
+    """Shrink an RGB tile to at most PANEL_MAX_TILE_WIDTH wide."""
+    height, width = tile.shape[:2]
+    if width <= PANEL_MAX_TILE_WIDTH:
+        return np.ascontiguousarray(tile)
+    size = (PANEL_MAX_TILE_WIDTH, max(1, round(height * PANEL_MAX_TILE_WIDTH / width)))
+    return cv2.resize(tile, size, interpolation=cv2.INTER_AREA)
+
+
+def render_panel(pair: PairRecord, outputs: dict[str, np.ndarray],
+                 metrics: dict[str, dict[str, float]]) -> np.ndarray:
+    """An RGB panel: [left | ground truth], then [disparity | |error|] per method.
+
+    All disparity maps share one colour scale; error maps show the dense
+    (hole-filled) prediction's |error| up to PANEL_ERROR_MAX px, black where
+    there is no ground truth.  Returns uint8 RGB, (1 + n methods) rows of 2 tiles.
+    """
+    top = _colour_scale(pair)
+    tiles = [(pair.left, "left"), (colorize_disparity(pair.disparity, top), "ground truth")]
+    for name, disparity in outputs.items():
+        scores = metrics[name]
+        error = fill_holes_background(disparity) - pair.disparity
+        tiles.append((colorize_disparity(disparity, top),
+                      f"{name}  EPE {scores['epe']:.2f}  bad-3 {scores['bad3']:.1f}%"))
+        tiles.append((colorize_error(error, PANEL_ERROR_MAX),
+                      f"{name} |error| 0-{PANEL_ERROR_MAX:g} px (dense)"))
+    labelled = [_label(_fit(image).copy(), text) for image, text in tiles]
+    rows = [np.hstack(labelled[i:i + 2]) for i in range(0, len(labelled), 2)]
+    return np.vstack(rows)
+
+
+def synthetic_pairs(count: int, height: int, width: int,
+                    max_disparity: float) -> Iterator[PairRecord]:
+    """Held-out synthetic pairs from casstereo_core.data.heldout_set as PairRecords."""
+    from .data import heldout_set
+
+    for index, sample in enumerate(heldout_set(count, height, width, max_disparity)):
+        yield PairRecord(f"synthetic-{index:03d}-seed{sample.seed}", sample.left, sample.right,
+                         np.asarray(sample.disparity, dtype=np.float32), float(max_disparity))
+
+
+def rescale_pair(item: PairRecord | SkippedPair, scale: float) -> PairRecord | SkippedPair:
+    """Resize a pair by `scale`: images by area/linear, ground truth by nearest, disparities scaled."""
+    if isinstance(item, SkippedPair) or scale == 1.0:
+        return item
+    height, width = item.disparity.shape
+    size = (max(1, round(width * scale)), max(1, round(height * scale)))
+    ratio = size[0] / width
+    interpolation = cv2.INTER_AREA if scale < 1.0 else cv2.INTER_LINEAR
+    left = cv2.resize(item.left, size, interpolation=interpolation)
+    right = cv2.resize(item.right, size, interpolation=interpolation)
+    gt = cv2.resize(item.disparity, size, interpolation=cv2.INTER_NEAREST) * ratio
+    bound = None if item.max_disparity is None else item.max_disparity * ratio
+    return replace(item, left=left, right=right, disparity=gt.astype(np.float32),
+                   max_disparity=bound)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `casstereo eval`."""
+    parser.add_argument("--weights", type=Path, help="network weights (.safetensors)")
+    parser.add_argument("--preset", help="network preset name")
+    parser.add_argument("--synthetic", type=int, default=0, metavar="N",
+                        help=f"evaluate N held-out synthetic pairs ({SYNTHETIC_WIDTH}x"
+                             f"{SYNTHETIC_HEIGHT}, max disparity {SYNTHETIC_MAX_DISPARITY})")
+    parser.add_argument("--data", type=Path, nargs="+", action="extend", metavar="DIR",
+                        help="Middlebury 2014 or KITTI 2015 directory (repeatable)")
+    parser.add_argument("--out", type=Path, default=Path("out/eval"),
+                        help="output directory for eval.md, eval.json and panels/")
+    parser.add_argument("--no-sgbm", action="store_true", help="skip the SGBM baseline")
+    parser.add_argument("--scale", type=float, default=1.0,
+                        help="resize every pair by this factor before evaluating")
+    parser.add_argument("--device", default="cpu", help="torch device for the network")
+
+
+def _prefixed(prefix: str, items: Iterable[PairRecord | SkippedPair]
+              ) -> Iterator[PairRecord | SkippedPair]:
+    """Items with their names prefixed by their source, so sources never clash."""
+    for item in items:
+        yield replace(item, name=f"{prefix}/{item.name}")
+
+
+def _pair_sources(args: argparse.Namespace) -> list[Iterable[PairRecord | SkippedPair]]:
+    """Lazy pair iterators for the synthetic set and each --data directory (validated now)."""
+    if args.scale <= 0:
+        raise ValueError(f"--scale must be positive, got {args.scale}")
+    if args.synthetic < 0:
+        raise ValueError(f"--synthetic must be >= 0, got {args.synthetic}")
+    sources: list[Iterable[PairRecord | SkippedPair]] = []
+    if args.synthetic:
+        sources.append(synthetic_pairs(args.synthetic, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH,
+                                       SYNTHETIC_MAX_DISPARITY))
+    for root in args.data or []:
+        sources.append(_prefixed(Path(root).resolve().name, iter_pairs(root)))
+    if not sources:
+        raise ValueError("nothing to evaluate: give --synthetic N and/or --data DIR")
+    return sources
+
+
+def _build_methods(args: argparse.Namespace) -> dict[str, Any]:
+    """The network estimator and, unless --no-sgbm, the SGBM baseline."""
+    from . import StereoEstimator
+
+    if args.weights is not None and not Path(args.weights).is_file():
+        raise FileNotFoundError(f"weights file not found: {args.weights}")
+    methods: dict[str, Any] = {
+        NETWORK_NAME: StereoEstimator.from_pretrained(weights=args.weights, preset=args.preset,
+                                                      device=args.device)}
+    if not args.no_sgbm:
+        methods[SGBM_NAME] = SGBM()
+    return methods
+
+
+def run(args: argparse.Namespace) -> int:
+    """`casstereo eval`: write OUT/eval.md, OUT/eval.json, OUT/panels/; print the table.
+
+    Returns 0, or 2 after a one-line `error: ...` on stderr for expected failures.
+    """
+    try:
+        sources = _pair_sources(args)
+        methods = _build_methods(args)
+        panel_dir = Path(args.out) / "panels"
+        panel_dir.mkdir(parents=True, exist_ok=True)
+    except (OSError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    pairs = (rescale_pair(item, args.scale) for item in itertools.chain(*sources))
+    report = evaluate_pairs(methods, pairs, panel_dir)
+    write_bytes_atomic(Path(args.out) / "eval.md", report.to_markdown().encode())
+    write_bytes_atomic(Path(args.out) / "eval.json", report.to_json().encode())
+    print(report.summary_markdown())
+    if not report.pairs:
+        print(f"error: no pair could be evaluated ({len(report.skipped)} skipped)", file=sys.stderr)
+        return 2
+    return 0

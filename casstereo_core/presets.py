@@ -1,0 +1,213 @@
+"""Model presets: YAML files in casstereo_core/presets, validated once at load."""
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from importlib import resources
+from typing import Any
+
+import yaml
+
+BACKBONES = ("gwcnet", "psmnet", "light")
+AGGREGATIONS = ("3d", "2d")
+BACKBONE_STRIDES = {"gwcnet": (2, 4), "psmnet": (2, 4), "light": (2, 4, 8)}
+
+
+class PresetError(ValueError):
+    """A preset that is missing, malformed or inconsistent; the message names the key."""
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """One cascade stage.
+
+    stride: feature stride of the stage's volume (4 = quarter resolution).
+    planes: hypotheses D_k regressed per pixel; interval: I_k, in full-resolution pixels.
+    volume_planes: planes actually built in the cost volume; its cost is interpolated along
+      D to ``planes`` (the official implementation's D_k / scale).
+    channels: correlation feature width; groups: group-wise correlation groups (0: none);
+    concat: concatenation feature width per view (0: none).
+    regularization_channels / hourglasses: the stage's own 3D regularisation.
+    spread: widen the window by the local 3x3 disparity spread (refining stages only).
+    aggregation: "3d" (hourglasses of 3D convolutions, the paper's) or "2d" (planes as
+      channels of 2D hourglasses beside the left features; much cheaper on CPUs).
+    """
+
+    stride: int
+    planes: int
+    interval: float
+    volume_planes: int
+    channels: int
+    groups: int
+    concat: int
+    regularization_channels: int
+    hourglasses: int
+    spread: bool = False
+    aggregation: str = "3d"
+
+    @property
+    def upsample_planes(self) -> int:
+        return self.planes // self.volume_planes
+
+    @property
+    def volume_channels(self) -> int:
+        return self.groups + 2 * self.concat
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A network preset: backbone, stages coarse to fine, max disparity, loss weights."""
+
+    name: str
+    description: str
+    backbone: str
+    max_disparity: float
+    stages: tuple[StageSpec, ...]
+    loss_weights: tuple[float, ...]
+
+    @property
+    def input_multiple(self) -> int:
+        """Inputs are padded to a multiple of this (two hourglass levels at the coarsest stride)."""
+        return 4 * max(s.stride for s in self.stages)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["stages"] = [dataclasses.asdict(s) for s in self.stages]
+        d["loss_weights"] = list(self.loss_weights)
+        return d
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+
+_STAGE_TYPES: dict[str, type] = {f.name: f.type for f in dataclasses.fields(StageSpec)}
+_STAGE_REQUIRED = [f.name for f in dataclasses.fields(StageSpec) if f.default is dataclasses.MISSING]
+_TOP_KEYS = {"name", "description", "backbone", "max_disparity", "stages", "loss_weights"}
+
+
+def _check_number(where: str, value: Any, kind: str) -> float | int | bool | str:
+    if kind == "str":
+        if value not in AGGREGATIONS:
+            raise PresetError(f"{where}: expected one of {', '.join(AGGREGATIONS)}, got {value!r}")
+        return value
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise PresetError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise PresetError(f"{where}: expected a number, got {value!r}")
+    if kind == "int":
+        if float(value) != int(value):
+            raise PresetError(f"{where}: expected an integer, got {value!r}")
+        return int(value)
+    return float(value)
+
+
+def _parse_stage(source: str, k: int, raw: Any) -> StageSpec:
+    where = f"{source}: stages[{k}]"
+    if not isinstance(raw, dict):
+        raise PresetError(f"{where}: expected a mapping, got {type(raw).__name__}")
+    unknown = set(raw) - set(_STAGE_TYPES)
+    if unknown:
+        raise PresetError(f"{where}: unknown key {sorted(unknown)[0]!r}")
+    for key in _STAGE_REQUIRED:
+        if key not in raw:
+            raise PresetError(f"{where}.{key}: missing")
+    values = {key: _check_number(f"{where}.{key}", value, _STAGE_TYPES[key])
+              for key, value in raw.items()}
+    stage = StageSpec(**values)
+    for key in ("stride", "planes", "volume_planes", "channels", "regularization_channels"):
+        if getattr(stage, key) <= 0:
+            raise PresetError(f"{where}.{key}: must be positive, got {getattr(stage, key)}")
+    for key in ("groups", "concat", "hourglasses"):
+        if getattr(stage, key) < 0:
+            raise PresetError(f"{where}.{key}: must be >= 0, got {getattr(stage, key)}")
+    if stage.interval <= 0:
+        raise PresetError(f"{where}.interval: must be positive, got {stage.interval}")
+    if stage.planes % stage.volume_planes:
+        raise PresetError(f"{where}.planes: {stage.planes} is not a multiple of volume_planes {stage.volume_planes}")
+    if stage.hourglasses and stage.aggregation == "3d" and stage.volume_planes % 4:
+        raise PresetError(f"{where}.volume_planes: must be a multiple of 4 with hourglasses, got {stage.volume_planes}")
+    if stage.groups and stage.channels % stage.groups:
+        raise PresetError(f"{where}.groups: {stage.channels} channels do not split into {stage.groups} groups")
+    if stage.volume_channels == 0:
+        raise PresetError(f"{where}: groups and concat are both 0, the stage has no cost volume")
+    if k == 0 and stage.spread:
+        raise PresetError(f"{where}.spread: the first stage spans the whole range and has no spread")
+    return stage
+
+
+def parse_preset(raw: Any, source: str = "preset") -> Preset:
+    """Validate a preset mapping (as loaded from YAML); errors name the offending key."""
+    if not isinstance(raw, dict):
+        raise PresetError(f"{source}: expected a mapping at the top level")
+    unknown = set(raw) - _TOP_KEYS
+    if unknown:
+        raise PresetError(f"{source}: unknown key {sorted(unknown)[0]!r}")
+    for key in sorted(_TOP_KEYS - {"description"}):
+        if key not in raw:
+            raise PresetError(f"{source}.{key}: missing")
+    if raw["backbone"] not in BACKBONES:
+        raise PresetError(f"{source}.backbone: {raw['backbone']!r} is not one of {', '.join(BACKBONES)}")
+    max_disparity = _check_number(f"{source}.max_disparity", raw["max_disparity"], "float")
+    if max_disparity <= 0:
+        raise PresetError(f"{source}.max_disparity: must be positive")
+    if not isinstance(raw["stages"], list) or not 1 <= len(raw["stages"]) <= 4:
+        raise PresetError(f"{source}.stages: expected a list of 1 to 4 stages")
+    stages = tuple(_parse_stage(source, k, s) for k, s in enumerate(raw["stages"]))
+    for k, stage in enumerate(stages):
+        if stage.stride not in BACKBONE_STRIDES[raw["backbone"]]:
+            raise PresetError(f"{source}: stages[{k}].stride: backbone {raw['backbone']} "
+                              f"offers strides {BACKBONE_STRIDES[raw['backbone']]}, got {stage.stride}")
+        if k and stage.stride > stages[k - 1].stride:
+            raise PresetError(f"{source}: stages[{k}].stride: stages go coarse to fine, "
+                              f"{stage.stride} follows {stages[k - 1].stride}")
+    first = stages[0]
+    if abs(first.planes * first.interval - max_disparity) > 1e-6:
+        raise PresetError(f"{source}: stages[0]: planes x interval = {first.planes * first.interval:g} "
+                          f"must equal max_disparity {max_disparity:g}")
+    weights = raw["loss_weights"]
+    if not isinstance(weights, list) or len(weights) != len(stages):
+        raise PresetError(f"{source}.loss_weights: expected one weight per stage ({len(stages)})")
+    weights = tuple(_check_number(f"{source}.loss_weights[{i}]", w, "float") for i, w in enumerate(weights))
+    name = raw["name"]
+    if not isinstance(name, str) or not name:
+        raise PresetError(f"{source}.name: expected a non-empty string")
+    return Preset(name=name, description=str(raw.get("description", "")), backbone=raw["backbone"],
+                  max_disparity=max_disparity, stages=stages, loss_weights=weights)
+
+
+def _preset_files() -> dict[str, Any]:
+    folder = resources.files("casstereo_core") / "presets"
+    return {p.name[:-5]: p for p in folder.iterdir() if p.name.endswith(".yaml")}
+
+
+def presets() -> list[str]:
+    """Names of all bundled presets, sorted."""
+    return sorted(_preset_files())
+
+
+def load_preset(name: str) -> Preset:
+    """Load and validate a bundled preset by name."""
+    files = _preset_files()
+    if name not in files:
+        raise PresetError(f"unknown preset {name!r}; available: {', '.join(sorted(files))}")
+    source = f"presets/{name}.yaml"
+    try:
+        raw = yaml.safe_load(files[name].read_text())
+    except yaml.YAMLError as exc:
+        raise PresetError(f"{source}: not valid YAML ({exc})") from None
+    preset = parse_preset(raw, source)
+    if preset.name != name:
+        raise PresetError(f"{source}.name: {preset.name!r} differs from the file name")
+    return preset
+
+
+def preset_from_json(text: str, source: str) -> Preset:
+    """A preset stored as JSON (weights metadata), validated like a YAML one."""
+    try:
+        raw = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise PresetError(f"{source}: preset metadata is not valid JSON ({exc})") from None
+    return parse_preset(raw, source)

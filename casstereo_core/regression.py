@@ -1,0 +1,25 @@
+"""Disparity regression (soft-argmin over each pixel's own hypotheses) and confidence."""
+from __future__ import annotations
+
+import torch
+
+
+def soft_argmin(scores: torch.Tensor, hypotheses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Softmax over D, then the probability-weighted mean hypothesis.
+
+    scores, hypotheses: B x D x H x W (higher score = more likely).
+    Returns (disparity B x 1 x H x W, probability B x D x H x W).
+    """
+    probability = torch.softmax(scores, dim=1)
+    disparity = (probability * hypotheses).sum(dim=1, keepdim=True)
+    return disparity, probability
+
+
+def confidence(probability: torch.Tensor, hypotheses: torch.Tensor, disparity: torch.Tensor,
+               radius: float) -> torch.Tensor:
+    """Probability mass of the hypotheses within ``radius`` of the estimate, in [0, 1].
+
+    probability, hypotheses: B x D x H x W; disparity: B x 1 x H x W. Returns B x 1 x H x W.
+    """
+    near = (hypotheses - disparity).abs() <= radius
+    return (probability * near.to(probability.dtype)).sum(dim=1, keepdim=True).clamp(0.0, 1.0)

@@ -1,0 +1,129 @@
+"""3D cost regularisation: a stack of hourglasses with a scoring head after each."""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+def conv3d_bn(cin: int, cout: int, stride: int = 1, relu: bool = True) -> nn.Sequential:
+    """3x3x3 convolution, batch norm and optionally ReLU."""
+    layers: list[nn.Module] = [nn.Conv3d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm3d(cout)]
+    if relu:
+        layers.append(nn.ReLU(inplace=True))
+    return nn.Sequential(*layers)
+
+
+class Hourglass(nn.Module):
+    """Encoder-decoder over (D, H, W): two stride-2 levels, skips at each level.
+
+    Upsampling is trilinear interpolation followed by a normal convolution (cheaper than a
+    transposed convolution on CPUs).
+    """
+
+    def __init__(self, c: int) -> None:
+        super().__init__()
+        self.down1 = nn.Sequential(conv3d_bn(c, 2 * c, 2), conv3d_bn(2 * c, 2 * c))
+        self.down2 = nn.Sequential(conv3d_bn(2 * c, 4 * c, 2), conv3d_bn(4 * c, 4 * c))
+        self.up2 = conv3d_bn(4 * c, 2 * c, relu=False)
+        self.up1 = conv3d_bn(2 * c, c, relu=False)
+        self.skip1 = nn.Conv3d(2 * c, 2 * c, 1, bias=False)
+        self.skip0 = nn.Conv3d(c, c, 1, bias=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x: B x c x D x H x W -> B x c x D x H x W."""
+        d1 = self.down1(x)
+        d2 = self.down2(d1)
+        u2 = F.relu(self.up2(_resize(d2, d1)) + self.skip1(d1), inplace=True)
+        return F.relu(self.up1(_resize(u2, x)) + self.skip0(x), inplace=True)
+
+
+def _resize(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    return F.interpolate(x, size=like.shape[-3:], mode="trilinear", align_corners=False)
+
+
+class CostRegularization(nn.Module):
+    """Two 3D convs, a residual pair, ``hourglasses`` stacked hourglasses.
+
+    One scoring head per hourglass (only the last is used at inference; the others add
+    training loss), or a single head when there are no hourglasses.
+    """
+
+    def __init__(self, in_channels: int, channels: int, hourglasses: int) -> None:
+        super().__init__()
+        self.entry = nn.Sequential(conv3d_bn(in_channels, channels), conv3d_bn(channels, channels))
+        self.residual = nn.Sequential(conv3d_bn(channels, channels), conv3d_bn(channels, channels, relu=False))
+        self.hourglasses = nn.ModuleList(Hourglass(channels) for _ in range(hourglasses))
+        self.heads = nn.ModuleList(
+            nn.Sequential(conv3d_bn(channels, channels), nn.Conv3d(channels, 1, 3, 1, 1, bias=False))
+            for _ in range(max(hourglasses, 1)))
+
+    def forward(self, volume: torch.Tensor, all_heads: bool = False) -> list[torch.Tensor]:
+        """volume: B x Cin x D x H x W. Returns scores B x D x H x W, last head last."""
+        x = self.entry(volume)
+        x = F.relu(self.residual(x) + x, inplace=True)
+        features = []
+        for hourglass in self.hourglasses:
+            x = hourglass(x)
+            features.append(x)
+        if not features:
+            features = [x]
+        if not all_heads:
+            return [self.heads[-1](features[-1]).squeeze(1)]
+        return [head(f).squeeze(1) for head, f in zip(self.heads, features)]
+
+
+class Hourglass2D(nn.Module):
+    """2D encoder-decoder (two stride-2 levels) over H, W with disparity in the channels."""
+
+    def __init__(self, c: int) -> None:
+        super().__init__()
+        self.down1 = nn.Sequential(conv_bn2d(c, 2 * c, 2), conv_bn2d(2 * c, 2 * c))
+        self.down2 = nn.Sequential(conv_bn2d(2 * c, 4 * c, 2), conv_bn2d(4 * c, 4 * c))
+        self.up2 = conv_bn2d(4 * c, 2 * c, relu=False)
+        self.up1 = conv_bn2d(2 * c, c, relu=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x: B x c x H x W -> B x c x H x W."""
+        d1 = self.down1(x)
+        d2 = self.down2(d1)
+        size1, size0 = d1.shape[-2:], x.shape[-2:]
+        u2 = F.relu(self.up2(F.interpolate(d2, size=size1, mode="bilinear", align_corners=False)) + d1)
+        return F.relu(self.up1(F.interpolate(u2, size=size0, mode="bilinear", align_corners=False)) + x)
+
+
+def conv_bn2d(cin: int, cout: int, stride: int = 1, relu: bool = True) -> nn.Sequential:
+    """3x3 2D convolution, batch norm and optionally ReLU."""
+    layers: list[nn.Module] = [nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout)]
+    if relu:
+        layers.append(nn.ReLU(inplace=True))
+    return nn.Sequential(*layers)
+
+
+class CostAggregation2D(nn.Module):
+    """Regularisation in 2D: the volume's planes become channels, beside the left features.
+
+    Far cheaper than 3D convolutions on CPUs; the head scores all ``planes`` hypotheses
+    directly, so no interpolation along D is needed.
+    """
+
+    def __init__(self, in_channels: int, volume_planes: int, context_channels: int, channels: int,
+                 hourglasses: int, planes: int) -> None:
+        super().__init__()
+        self.entry = conv_bn2d(in_channels * volume_planes + context_channels, channels)
+        self.hourglasses = nn.ModuleList(Hourglass2D(channels) for _ in range(hourglasses))
+        self.heads = nn.ModuleList(nn.Conv2d(channels, planes, 3, 1, 1) for _ in range(max(hourglasses, 1)))
+
+    def forward(self, volume: torch.Tensor, context: torch.Tensor, all_heads: bool = False) -> list[torch.Tensor]:
+        """volume: B x C x Dv x H x W; context: B x Cc x H x W. Returns scores B x D x H x W."""
+        b, c, d, h, w = volume.shape
+        x = self.entry(torch.cat([volume.reshape(b, c * d, h, w), context], dim=1))
+        features = []
+        for hourglass in self.hourglasses:
+            x = hourglass(x)
+            features.append(x)
+        if not features:
+            features = [x]
+        if not all_heads:
+            return [self.heads[-1](features[-1])]
+        return [head(f) for head, f in zip(self.heads, features)]

@@ -1,0 +1,284 @@
+"""`casstereo train`: multi-stage training on procedural scenes, resumable, time-boxed.
+
+Sample i of the run is rendered from seed ``base_seed + i``, so a resumed run sees exactly
+the samples an uninterrupted one would have seen.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+import platform
+import signal
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader, Sampler
+
+from .cascade import CascadeStereo, build_model
+from .loss import cascade_loss, valid_mask
+from .presets import Preset, load_preset, preset_from_json
+from .progress import progress
+from .weights import save_weights
+
+CHECKPOINT = "checkpoint.pt"
+VAL_SIZE = (256, 512)
+CSV_FIELDS = ["step", "samples", "minutes", "lr", "loss", "epe", "bad2", "val_epe", "val_bad2"]
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, unreadable or does not match the run."""
+
+
+@dataclass
+class Recipe:
+    """What defines a run; stored in the checkpoint and checked on resume."""
+
+    preset: str
+    batch: int
+    height: int
+    width: int
+    lr: float
+    weight_decay: float
+    total_steps: int
+    warmup_steps: int
+    clip: float
+    base_seed: int
+
+    def schedule(self, step: int) -> float:
+        """LR factor: linear warm-up, then cosine decay to 5 % at total_steps."""
+        if step < self.warmup_steps:
+            return (step + 1) / self.warmup_steps
+        t = min(1.0, (step - self.warmup_steps) / max(1, self.total_steps - self.warmup_steps))
+        return 0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * t))
+
+
+class SeedRange(Sampler[int]):
+    """Sample indices start, start+1, ... (each rank takes its share of every step)."""
+
+    def __init__(self, start: int, count: int, batch: int, rank: int, world: int) -> None:
+        self.start, self.count, self.batch, self.rank, self.world = start, count, batch, rank, world
+
+    def __iter__(self):
+        step_size = self.batch * self.world
+        for step in range(self.count):
+            base = self.start + step * step_size + self.rank * self.batch
+            yield from range(base, base + self.batch)
+
+    def __len__(self) -> int:
+        return self.count * self.batch
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--preset", default="light_cas")
+    parser.add_argument("--out", default=None, help="run folder (default runs/PRESET)")
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
+    parser.add_argument("--minutes", type=float, default=None, help="stop after this wall-clock budget")
+    parser.add_argument("--steps", type=int, default=200_000, help="length of the LR schedule")
+    parser.add_argument("--stop-after", type=int, default=None, help="stop after this many steps in this run")
+    parser.add_argument("--batch", type=int, default=4, help="per process")
+    parser.add_argument("--crop", default="256x512", help="HxW of the training pairs")
+    parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--weight-decay", type=float, default=1e-4)
+    parser.add_argument("--warmup", type=int, default=500)
+    parser.add_argument("--clip", type=float, default=1.0)
+    parser.add_argument("--seed", type=int, default=0, help="first sample's seed")
+    parser.add_argument("--device", default="auto")
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    parser.add_argument("--workers", type=int, default=1, help="data loader processes")
+    parser.add_argument("--checkpoint-minutes", type=float, default=5.0)
+    parser.add_argument("--val-pairs", type=int, default=8, help="held-out pairs scored at each checkpoint")
+
+
+def _crop(text: str) -> tuple[int, int]:
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--crop must look like 256x512, got {text!r}") from None
+    if h % 32 or w % 32 or h <= 0 or w <= 0:
+        raise ValueError(f"--crop {text}: both sides must be positive multiples of 32")
+    return h, w
+
+
+def load_checkpoint(path: Path, recipe: Recipe) -> dict:
+    """Read a checkpoint (tensors and plain data only) and check it belongs to this run."""
+    if not path.is_file():
+        raise CheckpointError(f"cannot resume: {path} does not exist")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for truncated or foreign files
+        raise CheckpointError(f"cannot resume: {path} is unreadable ({type(exc).__name__}: "
+                              f"{str(exc).splitlines()[0] if str(exc) else 'truncated?'})") from None
+    if not isinstance(state, dict) or "recipe" not in state:
+        raise CheckpointError(f"cannot resume: {path} is not a casstereo checkpoint")
+    saved = state["recipe"]
+    for key, value in vars(recipe).items():
+        if saved.get(key) != value:
+            raise CheckpointError(f"cannot resume: {path} has {key}={saved.get(key)!r}, "
+                                  f"this run asks for {value!r}")
+    return state
+
+
+def save_checkpoint(path: Path, state: dict) -> None:
+    """Atomic: a temp file, then rename."""
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def hardware(device: torch.device) -> str:
+    if device.type == "cuda":
+        return torch.cuda.get_device_name(device)
+    return f"{platform.processor() or platform.machine()} CPU, {torch.get_num_threads()} threads"
+
+
+def validate(model: CascadeStereo, pairs: list, device: torch.device) -> tuple[float, float]:
+    """EPE and bad-2 (%) over the held-out pairs' valid pixels."""
+    from .estimator import StereoEstimator
+    model.eval()
+    est = StereoEstimator(model, device, trained=True)
+    err_sum, bad, count = 0.0, 0, 0
+    for p in pairs:
+        pred = est.predict(p.left, p.right).disparity
+        mask = np.isfinite(p.disparity) & (p.disparity > 0)
+        err = np.abs(np.nan_to_num(pred) - p.disparity)[mask]
+        err_sum += float(err.sum())
+        bad += int((err > 2).sum())
+        count += int(mask.sum())
+    model.train()
+    return err_sum / max(count, 1), 100.0 * bad / max(count, 1)
+
+
+def run(args: argparse.Namespace) -> int:
+    from .data import ProceduralStereoDataset, heldout_set
+    from .estimator import resolve_device
+
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    device = resolve_device(args.device)
+    if world > 1:
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+        if device.type == "cuda":
+            device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+            torch.cuda.set_device(device)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    height, width = _crop(args.crop)
+    preset: Preset = load_preset(args.preset)
+    out = Path(args.out or f"runs/{preset.name}")
+    recipe = Recipe(preset.name, args.batch * world, height, width, args.lr, args.weight_decay,
+                    args.steps, args.warmup, args.clip, args.seed)
+    ckpt_path = out / CHECKPOINT
+    if not args.resume and ckpt_path.exists():
+        raise CheckpointError(f"{ckpt_path} exists: pass --resume to continue it, or choose another --out")
+
+    torch.manual_seed(args.seed)
+    model = build_model(preset).to(device)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, recipe.schedule)
+    step, minutes_before = 0, 0.0
+    if args.resume:
+        state = load_checkpoint(ckpt_path, recipe)
+        if preset_from_json(state["preset"], str(ckpt_path)) != preset:
+            raise CheckpointError(f"cannot resume: {ckpt_path} was trained with a different {preset.name} preset")
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        step, minutes_before = int(state["step"]), float(state["minutes"])
+    net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    model.train()
+
+    dataset = ProceduralStereoDataset(10 ** 9, height, width, preset.max_disparity, base_seed=args.seed)
+    remaining = max(0, args.steps - step)
+    loader = DataLoader(dataset, batch_size=args.batch,
+                        sampler=SeedRange(step * recipe.batch, remaining, args.batch, rank, world),
+                        num_workers=args.workers, persistent_workers=False,
+                        prefetch_factor=4 if args.workers else None)
+    val_pairs = heldout_set(args.val_pairs, *VAL_SIZE, preset.max_disparity) if rank == 0 else []
+    out.mkdir(parents=True, exist_ok=True)
+    log_path = out / "log.csv"
+    new_log = not log_path.exists()
+    log_file = open(log_path, "a", newline="")
+    log = csv.DictWriter(log_file, fieldnames=CSV_FIELDS)
+    if new_log:
+        log.writeheader()
+
+    def checkpoint(val: bool) -> None:
+        if rank:
+            return
+        minutes = minutes_before + (time.monotonic() - started) / 60.0
+        save_checkpoint(ckpt_path, {"recipe": vars(recipe), "preset": preset.to_json(), "step": step,
+                                    "minutes": minutes, "model": model.state_dict(),
+                                    "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict()})
+        row = {"step": step, "samples": step * recipe.batch, "minutes": f"{minutes:.2f}",
+               "lr": f"{scheduler.get_last_lr()[0]:.3e}", "loss": f"{avg['loss']:.4f}",
+               "epe": f"{avg['epe']:.3f}", "bad2": f"{avg['bad2']:.2f}", "val_epe": "", "val_bad2": ""}
+        provenance = {"recipe": {**vars(recipe), "optimizer": "AdamW", "schedule": "warm-up + cosine",
+                                 "loss": "smooth-L1, stage weights " + str(list(preset.loss_weights)),
+                                 "data": "casstereo_core.data procedural scenes"},
+                      "steps": step, "samples": step * recipe.batch, "train_minutes": round(minutes, 1),
+                      "hardware": hardware(device)}
+        if val and val_pairs:
+            val_epe, val_bad2 = validate(model, val_pairs, device)
+            row.update(val_epe=f"{val_epe:.3f}", val_bad2=f"{val_bad2:.2f}")
+            provenance["validation"] = {"heldout_pairs": len(val_pairs), "epe": round(val_epe, 3),
+                                        "bad2": round(val_bad2, 2)}
+        save_weights(out / "model.safetensors", model.state_dict(), preset, provenance)
+        log.writerow(row)
+        log_file.flush()
+
+    started = time.monotonic()
+    last_ckpt = started
+    first_step = step
+    avg = {"loss": 0.0, "epe": 0.0, "bad2": 0.0}
+    interrupted = False
+    previous_handler = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    bar = progress(total=args.steps, desc=f"train {preset.name}", unit="step", disable=rank != 0)
+    bar.update(step)
+    try:
+        batches = iter(loader)
+        while step < args.steps:
+            if args.minutes is not None and time.monotonic() - started > 60.0 * args.minutes:
+                break
+            if args.stop_after is not None and step - first_step >= args.stop_after:
+                break
+            batch = next(batches)
+            left, right = batch["left"].to(device), batch["right"].to(device)
+            gt = batch["disparity"].to(device).unsqueeze(1)
+            output = net(left, right, all_heads=True)
+            loss, _ = cascade_loss(output, gt, preset.loss_weights, preset.max_disparity)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), args.clip)
+            optimizer.step()
+            scheduler.step()
+            step += 1
+            with torch.no_grad():
+                mask = valid_mask(gt, preset.max_disparity)
+                err = (output.disparity - torch.nan_to_num(gt)).abs()[mask]
+                epe, bad2 = float(err.mean()), float((err > 2).float().mean() * 100)
+            fresh = step == first_step + 1
+            for key, value in (("loss", loss.item()), ("epe", epe), ("bad2", bad2)):
+                avg[key] = value if fresh else 0.98 * avg[key] + 0.02 * value
+            bar.update(1)
+            bar.set_postfix(loss=f"{avg['loss']:.3f}", epe=f"{avg['epe']:.2f}", bad2=f"{avg['bad2']:.1f}")
+            if time.monotonic() - last_ckpt > 60.0 * args.checkpoint_minutes:
+                checkpoint(val=True)
+                last_ckpt = time.monotonic()
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        bar.close()
+        signal.signal(signal.SIGTERM, previous_handler)
+    checkpoint(val=not interrupted)
+    log_file.close()
+    if world > 1:
+        dist.destroy_process_group()
+    print(f"{'interrupted' if interrupted else 'stopped'} at step {step}; checkpoint {ckpt_path}, "
+          f"weights {out / 'model.safetensors'}")
+    return 130 if interrupted else 0

@@ -1,0 +1,28 @@
+"""Cost volumes: group-wise correlation (GwcNet) and concatenation (PSMNet)."""
+from __future__ import annotations
+
+import torch
+
+
+def groupwise_correlation(left: torch.Tensor, warped: torch.Tensor, groups: int) -> torch.Tensor:
+    """Mean of left x warped-right over each channel group.
+
+    left: B x C x H x W; warped: B x C x D x H x W; C divisible by groups.
+    Returns B x G x D x H x W.
+    """
+    b, c, d, h, w = warped.shape
+    if c % groups:
+        raise ValueError(f"groupwise_correlation: {c} channels do not split into {groups} groups")
+    product = left.unsqueeze(2) * warped
+    return product.view(b, groups, c // groups, d, h, w).mean(dim=2)
+
+
+def concatenation(left: torch.Tensor, warped: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Left features repeated over D beside the warped right features.
+
+    left: B x C x H x W; warped: B x C x D x H x W; valid: B x 1 x D x H x W.
+    Returns B x 2C x D x H x W; both halves are zero where the hypothesis leaves the image.
+    """
+    d = warped.shape[2]
+    repeated = left.unsqueeze(2).expand(-1, -1, d, -1, -1) * valid.to(left.dtype)
+    return torch.cat([repeated, warped], dim=1)

@@ -1,0 +1,35 @@
+"""x-axis warping of right-view features to the left view (rectified input)."""
+from __future__ import annotations
+
+import torch
+
+
+def warp_right(right: torch.Tensor, disparity: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sample right features at ``x_r = x_l - d`` for every hypothesis, bilinearly along x.
+
+    Samples whose source lies outside the right image are zero and marked invalid; they are
+    never clamped to the border. Integer disparities reproduce the shift exactly.
+
+    right: B x C x H x W; disparity: B x D x H x W in this resolution's pixels.
+    Returns (warped B x C x D x H x W, valid B x 1 x D x H x W bool).
+    """
+    if right.dim() != 4 or disparity.dim() != 4 or right.shape[0] != disparity.shape[0] \
+            or right.shape[-2:] != disparity.shape[-2:]:
+        raise ValueError(
+            f"warp_right: expected right B x C x H x W and disparity B x D x H x W with the same "
+            f"B, H, W; got {tuple(right.shape)} and {tuple(disparity.shape)}")
+    b, c, h, w = right.shape
+    d = disparity.shape[1]
+    x = torch.arange(w, device=right.device, dtype=disparity.dtype).view(1, 1, 1, w)
+    source = x - disparity
+    valid = (source >= 0) & (source <= w - 1)
+    left_index = source.floor()
+    weight = (source - left_index).unsqueeze(1)
+    i0 = left_index.long().clamp(0, w - 1)
+    i1 = (i0 + 1).clamp(max=w - 1)
+    expanded = right.unsqueeze(2).expand(b, c, d, h, w)
+    v0 = torch.gather(expanded, 4, i0.unsqueeze(1).expand(b, c, d, h, w))
+    v1 = torch.gather(expanded, 4, i1.unsqueeze(1).expand(b, c, d, h, w))
+    warped = torch.lerp(v0, v1, weight.to(right.dtype))
+    valid = valid.unsqueeze(1)
+    return warped * valid.to(warped.dtype), valid

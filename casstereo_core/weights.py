@@ -1,0 +1,86 @@
+"""safetensors weights with the preset and provenance in the file's metadata (never pickle)."""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from importlib import resources
+from pathlib import Path
+
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import save_file
+
+from .presets import Preset, PresetError, preset_from_json
+
+FORMAT = "casstereo-weights-1"
+DEFAULT_PRESET = "light_cas"
+
+
+class WeightsError(ValueError):
+    """Weights that are missing, unreadable or do not fit the network; names the problem."""
+
+
+def shipped_weights(preset: str) -> Path:
+    """Where the package keeps the trained weights of a preset (the file may not exist)."""
+    return Path(str(resources.files("casstereo_core") / "weights" / f"{preset}.safetensors"))
+
+
+def save_weights(path: str | Path, state: dict[str, torch.Tensor], preset: Preset,
+                 provenance: dict[str, object]) -> None:
+    """Write atomically: a temp file in the same folder, then rename; complete or absent.
+
+    provenance: recipe, steps, hardware, evaluation ... (JSON-serialisable values).
+    """
+    path = Path(path)
+    metadata = {"format": FORMAT, "preset": preset.to_json()}
+    metadata.update({k: v if isinstance(v, str) else json.dumps(v, sort_keys=True)
+                     for k, v in provenance.items()})
+    tensors = {k: v.detach().to("cpu").contiguous() for k, v in state.items()}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(fd)
+    try:
+        save_file(tensors, tmp, metadata=metadata)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
+def read_weights(path: str | Path) -> tuple[dict[str, torch.Tensor], Preset, dict[str, str]]:
+    """Tensors, preset and metadata of a weights file."""
+    path = Path(path)
+    if not path.is_file():
+        raise WeightsError(f"weights file not found: {path}")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            metadata = dict(f.metadata() or {})
+            tensors = {k: f.get_tensor(k) for k in f.keys()}
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise WeightsError(f"{path}: not a readable safetensors file ({exc})") from None
+    if metadata.get("format") != FORMAT:
+        raise WeightsError(f"{path}: metadata 'format' is {metadata.get('format')!r}, expected {FORMAT!r}")
+    if "preset" not in metadata:
+        raise WeightsError(f"{path}: metadata has no 'preset'")
+    try:
+        preset = preset_from_json(metadata["preset"], f"{path} metadata")
+    except PresetError as exc:
+        raise WeightsError(str(exc)) from None
+    return tensors, preset, metadata
+
+
+def load_into(model: torch.nn.Module, tensors: dict[str, torch.Tensor], source: str) -> None:
+    """Copy tensors into the model after checking every name and shape."""
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(tensors))
+    unexpected = sorted(set(tensors) - set(expected))
+    if missing:
+        raise WeightsError(f"{source}: missing tensor {missing[0]!r} ({len(missing)} missing in all)")
+    if unexpected:
+        raise WeightsError(f"{source}: unexpected tensor {unexpected[0]!r} ({len(unexpected)} in all)")
+    for name, value in expected.items():
+        if tensors[name].shape != value.shape:
+            raise WeightsError(f"{source}: tensor {name!r} has shape {tuple(tensors[name].shape)}, "
+                               f"the network expects {tuple(value.shape)}")
+    model.load_state_dict(tensors, strict=True)

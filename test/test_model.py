@@ -1,0 +1,89 @@
+"""Every preset builds, runs forward at an odd size, and trains end to end."""
+import numpy as np
+import pytest
+import torch
+
+import casstereo_core
+from casstereo_core import StereoEstimator
+from casstereo_core.cascade import build_model
+from casstereo_core.loss import cascade_loss
+from casstereo_core.presets import load_preset
+
+
+def _pair(h, w, seed=0):
+    rng = np.random.default_rng(seed)
+    left = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    return left, np.roll(left, -5, axis=1)
+
+
+@pytest.mark.parametrize("name", casstereo_core.presets())
+def test_forward_at_odd_size(name):
+    est = StereoEstimator.from_preset(name)
+    left, right = _pair(67, 131)
+    out = est.predict(left, right)
+    stages = len(est.preset.stages)
+    assert out.disparity.shape == (67, 131) and out.disparity.dtype == np.float32
+    assert out.confidence.shape == (67, 131) and 0 <= out.confidence.min() <= out.confidence.max() <= 1
+    assert len(out.stages) == stages and all(s.shape == (67, 131) for s in out.stages)
+    assert set(out.timings_ms) >= {"features", "total", *(f"stage{k + 1}" for k in range(stages))}
+    assert np.all(out.disparity[np.isfinite(out.disparity)] <= est.preset.max_disparity + 1e-3)
+
+
+def test_default_preset_at_kitti_size():
+    est = StereoEstimator.from_preset("light_cas")
+    left, right = _pair(375, 1242)
+    out = est.predict(left, right)
+    assert out.disparity.shape == (375, 1242) and len(out.stages) == 3
+
+
+@pytest.mark.parametrize("name", casstereo_core.presets())
+def test_gradients_reach_every_parameter(name):
+    preset = load_preset(name)
+    torch.manual_seed(0)
+    model = build_model(preset).train()
+    m = preset.input_multiple
+    left = torch.rand(2, 3, 2 * m, 4 * m)
+    right = torch.roll(left, -3, dims=-1)
+    gt = torch.full((2, 1, 2 * m, 4 * m), 3.0)
+    out = model(left, right, max_disparity=2.0 * m, all_heads=True)
+    loss, per_stage = cascade_loss(out, gt, preset.loss_weights, 2.0 * m)
+    loss.backward()
+    assert len(per_stage) == len(preset.stages) and torch.isfinite(loss)
+    missing = [n for n, p in model.named_parameters() if p.grad is None or not torch.any(p.grad != 0)]
+    assert not missing, f"no gradient reaches {missing[:5]}"
+
+
+def test_loss_ignores_invalid_ground_truth():
+    preset = load_preset("light_cas")
+    torch.manual_seed(0)
+    model = build_model(preset).train()
+    left = torch.rand(1, 3, 64, 64)
+    out = model(left, left, all_heads=True)
+    gt = torch.full((1, 1, 64, 64), float("nan"))
+    gt[..., :32, :] = 2.0
+    loss_half, _ = cascade_loss(out, gt, preset.loss_weights, preset.max_disparity)
+    gt2 = gt.clone()
+    gt2[..., 32:, :] = 500.0
+    loss_out_of_range, _ = cascade_loss(out, gt2, preset.loss_weights, preset.max_disparity)
+    assert torch.isfinite(loss_half) and torch.equal(loss_half, loss_out_of_range)
+
+
+def test_four_stages_work():
+    raw = {
+        "name": "four", "backbone": "light", "max_disparity": 96,
+        "stages": [
+            {"stride": 8, "planes": 24, "interval": 4, "volume_planes": 12, "channels": 32, "groups": 8,
+             "concat": 4, "regularization_channels": 8, "hourglasses": 1},
+            {"stride": 4, "planes": 12, "interval": 2, "volume_planes": 4, "channels": 16, "groups": 4,
+             "concat": 0, "regularization_channels": 8, "hourglasses": 1},
+            {"stride": 2, "planes": 8, "interval": 1, "volume_planes": 4, "channels": 16, "groups": 4,
+             "concat": 0, "regularization_channels": 8, "hourglasses": 0, "spread": True},
+            {"stride": 2, "planes": 4, "interval": 0.5, "volume_planes": 4, "channels": 8, "groups": 2,
+             "concat": 0, "regularization_channels": 4, "hourglasses": 0},
+        ],
+        "loss_weights": [0.5, 0.7, 1.0, 2.0],
+    }
+    from casstereo_core.presets import parse_preset
+    est = StereoEstimator.from_preset(parse_preset(raw))
+    out = est.predict(*_pair(70, 90))
+    assert len(out.stages) == 4 and "stage4" in out.timings_ms

@@ -1,0 +1,51 @@
+"""Presets are data, validated at load, errors naming the key."""
+import copy
+
+import pytest
+
+import casstereo_core
+from casstereo_core.presets import PresetError, load_preset, parse_preset
+
+BASE = {
+    "name": "t", "backbone": "light", "max_disparity": 192,
+    "stages": [{"stride": 8, "planes": 48, "interval": 4, "volume_planes": 12, "channels": 64, "groups": 8,
+                "concat": 8, "regularization_channels": 16, "hourglasses": 1}],
+    "loss_weights": [1.0],
+}
+
+
+def test_bundled_presets():
+    names = casstereo_core.presets()
+    assert {"gwcnet_cas", "psmnet_cas", "gwcnet", "psmnet", "light_cas"} <= set(names)
+    cas = load_preset("gwcnet_cas")
+    assert [(s.planes, s.interval, s.stride) for s in cas.stages] == [(48, 4, 4), (24, 1, 2)]
+    assert cas.max_disparity == 192 and cas.loss_weights == (0.5, 2.0)
+    assert [(s.channels, s.groups, s.concat) for s in cas.stages] == [(320, 40, 12), (160, 20, 6)]
+    psm = load_preset("psmnet_cas")
+    assert [(s.groups, 2 * s.concat) for s in psm.stages] == [(0, 64), (0, 32)]
+    assert len(load_preset("gwcnet").stages) == 1 and len(load_preset("psmnet").stages) == 1
+
+
+def test_unknown_preset_lists_choices():
+    with pytest.raises(PresetError, match="unknown preset 'nope'.*gwcnet_cas"):
+        load_preset("nope")
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda p: p.pop("backbone"), r"\.backbone: missing"),
+    (lambda p: p.update(backbone="vgg"), r"backbone: 'vgg' is not one of"),
+    (lambda p: p["stages"][0].update(planes=50), r"stages\[0\]\.planes: 50 is not a multiple"),
+    (lambda p: p["stages"][0].update(groups=7), r"stages\[0\]\.groups"),
+    (lambda p: p["stages"][0].update(colour=1), r"stages\[0\]: unknown key 'colour'"),
+    (lambda p: p["stages"][0].update(interval="x"), r"stages\[0\]\.interval: expected a number"),
+    (lambda p: p["stages"][0].update(stride=16), r"stages\[0\]\.stride"),
+    (lambda p: p.update(loss_weights=[1, 2]), r"loss_weights: expected one weight per stage"),
+    (lambda p: p.update(max_disparity=100), r"planes x interval = 192 must equal max_disparity 100"),
+    (lambda p: p.update(extra=1), r"unknown key 'extra'"),
+])
+def test_validation_names_the_key(edit, message):
+    raw = copy.deepcopy(BASE)
+    edit(raw)
+    with pytest.raises(PresetError, match=message):
+        parse_preset(raw, "x.yaml")
+    parse_preset(copy.deepcopy(BASE))

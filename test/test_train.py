@@ -1,0 +1,70 @@
+"""`casstereo train`: real short runs, exact resume, checkpoint errors, interruption."""
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from casstereo_core.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = ["--crop", "64x128", "--batch", "1", "--val-pairs", "1", "--workers", "0", "--warmup", "2"]
+
+
+def _train(out, *extra):
+    return main(["train", "--out", str(out), *SMALL, *extra])
+
+
+def test_resume_is_exact(tmp_path):
+    assert _train(tmp_path / "a", "--stop-after", "4") == 0
+    assert _train(tmp_path / "b", "--stop-after", "2") == 0
+    assert _train(tmp_path / "b", "--stop-after", "2", "--resume") == 0
+    a = load_file(str(tmp_path / "a" / "model.safetensors"))
+    b = load_file(str(tmp_path / "b" / "model.safetensors"))
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.allclose(a[k], b[k], atol=1e-6), k
+    log = (tmp_path / "b" / "log.csv").read_text().splitlines()
+    assert log[0].startswith("step,") and log[-1].startswith("4,")
+
+
+def test_refuses_to_overwrite_and_checks_checkpoint(tmp_path, capsys):
+    assert _train(tmp_path, "--stop-after", "1") == 0
+    assert _train(tmp_path, "--stop-after", "1") == 2
+    assert "exists: pass --resume" in capsys.readouterr().err
+    assert _train(tmp_path, "--stop-after", "1", "--resume", "--lr", "0.5") == 2
+    assert "has lr=0.001, this run asks for 0.5" in capsys.readouterr().err
+    ckpt = tmp_path / "checkpoint.pt"
+    ckpt.write_bytes(ckpt.read_bytes()[:5000])
+    assert _train(tmp_path, "--stop-after", "1", "--resume") == 2
+    err = capsys.readouterr().err
+    assert "checkpoint.pt is unreadable" in err and err.count("\n") == 1
+
+
+def test_missing_checkpoint_on_resume(tmp_path, capsys):
+    assert _train(tmp_path / "none", "--resume") == 2
+    assert "none/checkpoint.pt does not exist" in capsys.readouterr().err
+
+
+def test_interrupt_saves_a_checkpoint(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "-m", "casstereo_core.cli", "train", "--out", str(tmp_path), *SMALL,
+                             "--checkpoint-minutes", "0.02"],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (tmp_path / "checkpoint.pt").exists():
+        time.sleep(0.5)
+        if proc.poll() is not None:
+            break
+    time.sleep(3)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err[-500:]
+    assert "interrupted at step" in out
+    state = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    assert state["step"] > 0 and (tmp_path / "log.csv").exists()

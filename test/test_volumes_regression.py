@@ -1,0 +1,51 @@
+"""Cost volumes, soft-argmin, confidence and convex upsampling."""
+import torch
+
+from casstereo_core.regression import confidence, soft_argmin
+from casstereo_core.upsampling import ConvexUpsampler
+from casstereo_core.volumes import concatenation, groupwise_correlation
+
+
+def test_groupwise_correlation_is_group_mean_of_products():
+    g = torch.Generator().manual_seed(0)
+    left = torch.randn(1, 8, 3, 4, generator=g)
+    warped = torch.randn(1, 8, 5, 3, 4, generator=g)
+    vol = groupwise_correlation(left, warped, 2)
+    assert vol.shape == (1, 2, 5, 3, 4)
+    expected = (left[:, 4:].unsqueeze(2) * warped[:, 4:]).mean(dim=1)
+    assert torch.allclose(vol[:, 1], expected)
+
+
+def test_concatenation_masks_invalid_hypotheses():
+    left = torch.ones(1, 3, 2, 2)
+    warped = torch.zeros(1, 3, 4, 2, 2)
+    valid = torch.ones(1, 1, 4, 2, 2, dtype=torch.bool)
+    valid[..., 1, :, :] = False
+    vol = concatenation(left, warped, valid)
+    assert vol.shape == (1, 6, 4, 2, 2)
+    assert (vol[:, :3, 1] == 0).all() and (vol[:, :3, 0] == 1).all()
+
+
+def test_soft_argmin_and_confidence():
+    hyp = torch.arange(10.0).view(1, 10, 1, 1).expand(1, 10, 2, 2)
+    scores = torch.full((1, 10, 2, 2), -1e4)
+    scores[:, 7] = 0
+    disp, prob = soft_argmin(scores, hyp)
+    assert torch.allclose(disp, torch.full((1, 1, 2, 2), 7.0))
+    conf = confidence(prob, hyp, disp, 1.0)
+    assert torch.allclose(conf, torch.ones(1, 1, 2, 2))
+    flat_disp, flat_prob = soft_argmin(torch.zeros(1, 10, 2, 2), hyp)
+    flat_conf = confidence(flat_prob, hyp, flat_disp, 1.0)
+    assert torch.allclose(flat_disp, torch.full((1, 1, 2, 2), 4.5))
+    assert 0 <= flat_conf.min() and flat_conf.max() < 0.5
+
+
+def test_convex_upsampling_is_a_convex_combination():
+    torch.manual_seed(0)
+    up = ConvexUpsampler(6, 4)
+    coarse = torch.rand(2, 1, 5, 7) * 50
+    fine = up(coarse, torch.randn(2, 6, 5, 7))
+    assert fine.shape == (2, 1, 20, 28)
+    assert fine.min() >= coarse.min() - 1e-4 and fine.max() <= coarse.max() + 1e-4
+    const = up(torch.full((1, 1, 5, 7), 12.5), torch.randn(1, 6, 5, 7))
+    assert torch.allclose(const, torch.full_like(const, 12.5), atol=1e-4)

@@ -1,0 +1,64 @@
+"""safetensors weights: round trip, metadata, and each error case."""
+import json
+
+import pytest
+import torch
+from safetensors.torch import save_file
+
+from casstereo_core.cascade import build_model
+from casstereo_core.presets import load_preset
+from casstereo_core.weights import WeightsError, load_into, read_weights, save_weights
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return build_model(load_preset("light_cas"))
+
+
+def test_round_trip_keeps_tensors_and_provenance(model, tmp_path):
+    path = tmp_path / "m.safetensors"
+    save_weights(path, model.state_dict(), model.preset, {"hardware": "2-core CPU", "evaluation": {"epe": 1.5}})
+    tensors, preset, meta = read_weights(path)
+    assert preset == model.preset and json.loads(meta["evaluation"]) == {"epe": 1.5}
+    assert meta["hardware"] == "2-core CPU"
+    fresh = build_model(preset)
+    load_into(fresh, tensors, str(path))
+    for k, v in model.state_dict().items():
+        assert torch.equal(fresh.state_dict()[k], v)
+    assert [p.name for p in tmp_path.iterdir()] == ["m.safetensors"]
+
+
+def test_truncated_file(model, tmp_path):
+    path = tmp_path / "m.safetensors"
+    save_weights(path, model.state_dict(), model.preset, {})
+    path.write_bytes(path.read_bytes()[:1000])
+    with pytest.raises(WeightsError, match="not a readable safetensors file"):
+        read_weights(path)
+
+
+def test_foreign_file_without_metadata(tmp_path):
+    path = tmp_path / "x.safetensors"
+    save_file({"a": torch.zeros(2)}, str(path))
+    with pytest.raises(WeightsError, match="metadata 'format' is None"):
+        read_weights(path)
+
+
+def test_bad_preset_metadata(model, tmp_path):
+    path = tmp_path / "m.safetensors"
+    save_file({"a": torch.zeros(2)}, str(path), metadata={"format": "casstereo-weights-1", "preset": '{"name": 1}'})
+    with pytest.raises(WeightsError, match="metadata.backbone: missing"):
+        read_weights(path)
+
+
+def test_shape_and_name_mismatches(model):
+    state = dict(model.state_dict())
+    name = "stages.0.upsampler.mask.0.weight"
+    wrong = dict(state, **{name: torch.zeros(3, 3)})
+    with pytest.raises(WeightsError, match=rf"tensor '{name}' has shape \(3, 3\), the network expects"):
+        load_into(model, wrong, "w")
+    missing = {k: v for k, v in state.items() if k != name}
+    with pytest.raises(WeightsError, match=f"missing tensor '{name}'"):
+        load_into(model, missing, "w")
+    with pytest.raises(WeightsError, match="unexpected tensor 'extra'"):
+        load_into(model, dict(state, extra=torch.zeros(1)), "w")
