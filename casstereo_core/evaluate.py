@@ -3,8 +3,9 @@
 A method is anything with `predict(left, right)` returning an object with an
 HxW `.disparity` (NaN where invalid).  When a pair's dataset gives a disparity
 bound, methods whose `predict` takes a `max_disparity` keyword (the network
-estimator and SGBM) receive it, so each searches the range the data needs.  Scores are dense: holes are filled
-from the nearest valid background neighbour before scoring (see metrics.py).
+estimator and SGBM) receive it, so each searches the range the data needs.
+Scores are dense: holes are filled from the nearest valid background
+neighbour before scoring (see metrics.py).
 """
 
 from __future__ import annotations
@@ -29,14 +30,15 @@ import numpy as np
 from .imageio import colorize_disparity, colorize_error, write_bytes_atomic, write_png
 from .metrics import MetricAccumulator, fill_holes_background
 from .progress import progress
-from .realdata import PairRecord, SkippedPair, iter_pairs
+from .realdata import PairRecord, SkippedPair, count_pairs, iter_pairs
 from .sgbm import SGBM
 
 COLUMNS = (("epe", "EPE"), ("bad1", "bad-1 (%)"), ("bad2", "bad-2 (%)"), ("bad3", "bad-3 (%)"),
            ("d1", "D1 (%)"), ("density", "density (%)"), ("time_ms", "time (ms)"))
+NUMBER_FORMATS = {"epe": ".3f", "time_ms": ".1f"}
 PANEL_MAX_TILE_WIDTH = 800
 PANEL_ERROR_MAX = 3.0
-SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, SYNTHETIC_MAX_DISPARITY = 256, 512, 96
+SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, SYNTHETIC_MAX_DISPARITY = 256, 512, 192.0  # heldout_set defaults
 NETWORK_NAME, SGBM_NAME = "casstereo", "SGBM"
 DENSE_NOTE = ("Scores are dense: holes in each method's output are filled from the nearest "
               "valid background neighbour along the row before scoring; density is the share "
@@ -62,8 +64,8 @@ class EvalReport:
         """The sentence under the table: dense scoring, pair counts, skipped pairs."""
         skipped = "; ".join(f"{s.name} ({s.reason})" for s in self.skipped)
         tail = f": {skipped}." if skipped else "."
-        return (f"{DENSE_NOTE} Pixel-weighted over {len(self.pairs)} pairs; time is the median "
-                f"wall-clock time per pair. {len(self.skipped)} pairs skipped{tail}")
+        return (f"{DENSE_NOTE} Pixel-weighted over {_pairs(len(self.pairs))}; time is the "
+                f"median wall-clock time per pair. {_pairs(len(self.skipped))} skipped{tail}")
 
     def summary_markdown(self) -> str:
         """The overall table (rows = methods) and the note under it."""
@@ -95,6 +97,11 @@ class EvalReport:
         return json.dumps(_finite_or_none(document), indent=2) + "\n"
 
 
+def _pairs(count: int) -> str:
+    """The count with "pair" or "pairs"."""
+    return f"{count} pair" if count == 1 else f"{count} pairs"
+
+
 def _finite_or_none(value: Any) -> Any:
     """Copy of a JSON-like structure with NaN/inf floats replaced by None."""
     if isinstance(value, float):
@@ -115,7 +122,7 @@ def _number(key: str, value: float) -> str:
     """A metric formatted for the tables; n/a for NaN."""
     if not math.isfinite(value):
         return "n/a"
-    return f"{value:.3f}" if key == "epe" else f"{value:.1f}" if key == "time_ms" else f"{value:.2f}"
+    return format(value, NUMBER_FORMATS.get(key, ".2f"))
 
 
 def _table(first: str, rows: list[tuple[str, dict[str, float]]]) -> str:
@@ -152,11 +159,14 @@ def _predict(method: Any, pair: PairRecord) -> tuple[np.ndarray, float]:
 
 
 def evaluate_pairs(methods: dict[str, Any], pairs: Iterable[PairRecord | SkippedPair],
-                   panel_dir: Path | None = None, show_progress: bool = True) -> EvalReport:
+                   panel_dir: Path | None = None, show_progress: bool = True,
+                   total: int | None = None) -> EvalReport:
     """Run every method on every pair, score densely, optionally write one panel per pair.
 
     SkippedPair items are passed through to the report.  Panels are PNGs named
     after the pair, written atomically into `panel_dir` (created if needed).
+    `total` (the number of items, if `pairs` has no len) lets the progress bar
+    show an ETA.
     """
     if panel_dir is not None:
         Path(panel_dir).mkdir(parents=True, exist_ok=True)
@@ -164,7 +174,7 @@ def evaluate_pairs(methods: dict[str, Any], pairs: Iterable[PairRecord | Skipped
     times: dict[str, list[float]] = {name: [] for name in methods}
     per_pair: dict[str, list[tuple[str, dict[str, float]]]] = {name: [] for name in methods}
     report = EvalReport(list(methods), {}, per_pair, [], [])
-    for item in progress(pairs, desc="eval", unit="pair", disable=not show_progress):
+    for item in progress(pairs, total=total, desc="eval", unit="pair", disable=not show_progress):
         if isinstance(item, SkippedPair):
             report.skipped.append(item)
             continue
@@ -190,21 +200,24 @@ def _file_stem(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._") or "pair"
 
 
-def _colour_scale(pair: PairRecord) -> float | None:
-    """Top of the disparity colour scale shared by every map of a pair."""
-    valid = pair.disparity[np.isfinite(pair.disparity) & (pair.disparity > 0)]
-    if valid.size:
-        return float(valid.max())
-    return pair.max_disparity
+def _colour_scale(scored_gt: np.ndarray, max_disparity: float | None) -> float | None:
+    """Top of the colour scale shared by every disparity map of a pair: the
+    largest ground-truth disparity, else the dataset bound, else None (robust)."""
+    if np.isfinite(scored_gt).any():
+        return float(np.nanmax(scored_gt))
+    return max_disparity
 
 
 def _label(tile: np.ndarray, text: str) -> np.ndarray:
-    """Write `text` in white with a black outline at the top left of an RGB tile."""
+    """Write `text` in white on a black strip at the top left of an RGB tile (in place)."""
     scale = max(0.4, tile.shape[1] / 1000)
-    origin = (6, int(8 + 24 * scale))
-    for colour, thickness in (((0, 0, 0), 4), ((255, 255, 255), 1)):
-        cv2.putText(tile, text, origin, cv2.FONT_HERSHEY_SIMPLEX, scale, colour,
-                    thickness, cv2.LINE_AA)
+    thickness = max(1, round(scale * 1.5))
+    (width, height), baseline = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, thickness)
+    margin = max(3, height // 3)
+    cv2.rectangle(tile, (0, 0), (width + 2 * margin, height + baseline + 2 * margin), (0, 0, 0),
+                  cv2.FILLED)
+    cv2.putText(tile, text, (margin, margin + height), cv2.FONT_HERSHEY_SIMPLEX, scale,
+                (255, 255, 255), thickness, cv2.LINE_AA)
     return tile
 
 
@@ -222,14 +235,16 @@ def render_panel(pair: PairRecord, outputs: dict[str, np.ndarray],
     """An RGB panel: [left | ground truth], then [disparity | |error|] per method.
 
     All disparity maps share one colour scale; error maps show the dense
-    (hole-filled) prediction's |error| up to PANEL_ERROR_MAX px, black where
-    there is no ground truth.  Returns uint8 RGB, (1 + n methods) rows of 2 tiles.
+    (hole-filled) prediction's |error| up to PANEL_ERROR_MAX px; pixels without
+    valid ground truth (non-finite or <= 0) are black in both.  Returns a
+    uint8 RGB image of 1 + len(outputs) rows of two tiles.
     """
-    top = _colour_scale(pair)
-    tiles = [(pair.left, "left"), (colorize_disparity(pair.disparity, top), "ground truth")]
+    scored_gt = np.where(pair.disparity > 0, pair.disparity, np.nan).astype(np.float32)
+    top = _colour_scale(scored_gt, pair.max_disparity)
+    tiles = [(pair.left, "left"), (colorize_disparity(scored_gt, top), "ground truth")]
     for name, disparity in outputs.items():
         scores = metrics[name]
-        error = fill_holes_background(disparity) - pair.disparity
+        error = fill_holes_background(disparity) - scored_gt
         tiles.append((colorize_disparity(disparity, top),
                       f"{name}  EPE {scores['epe']:.2f}  bad-3 {scores['bad3']:.1f}%"))
         tiles.append((colorize_error(error, PANEL_ERROR_MAX),
@@ -289,21 +304,25 @@ def _prefixed(prefix: str, items: Iterable[PairRecord | SkippedPair]
         yield replace(item, name=f"{prefix}/{item.name}")
 
 
-def _pair_sources(args: argparse.Namespace) -> list[Iterable[PairRecord | SkippedPair]]:
-    """Lazy pair iterators for the synthetic set and each --data directory (validated now)."""
+def _pair_sources(args: argparse.Namespace
+                  ) -> tuple[list[Iterable[PairRecord | SkippedPair]], int]:
+    """Lazy pair iterators for the synthetic set and each --data directory (validated
+    now), and how many items they will yield in all."""
     if args.scale <= 0:
         raise ValueError(f"--scale must be positive, got {args.scale}")
     if args.synthetic < 0:
         raise ValueError(f"--synthetic must be >= 0, got {args.synthetic}")
     sources: list[Iterable[PairRecord | SkippedPair]] = []
+    total = args.synthetic
     if args.synthetic:
         sources.append(synthetic_pairs(args.synthetic, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH,
                                        SYNTHETIC_MAX_DISPARITY))
     for root in args.data or []:
         sources.append(_prefixed(Path(root).resolve().name, iter_pairs(root)))
+        total += count_pairs(root)
     if not sources:
         raise ValueError("nothing to evaluate: give --synthetic N and/or --data DIR")
-    return sources
+    return sources, total
 
 
 def _build_methods(args: argparse.Namespace) -> dict[str, Any]:
@@ -326,7 +345,7 @@ def run(args: argparse.Namespace) -> int:
     Returns 0, or 2 after a one-line `error: ...` on stderr for expected failures.
     """
     try:
-        sources = _pair_sources(args)
+        sources, total = _pair_sources(args)
         methods = _build_methods(args)
         panel_dir = Path(args.out) / "panels"
         panel_dir.mkdir(parents=True, exist_ok=True)
@@ -334,7 +353,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     pairs = (rescale_pair(item, args.scale) for item in itertools.chain(*sources))
-    report = evaluate_pairs(methods, pairs, panel_dir)
+    report = evaluate_pairs(methods, pairs, panel_dir, total=total)
     write_bytes_atomic(Path(args.out) / "eval.md", report.to_markdown().encode())
     write_bytes_atomic(Path(args.out) / "eval.json", report.to_json().encode())
     print(report.summary_markdown())

@@ -164,13 +164,14 @@ def colorize_disparity(disparity: np.ndarray, max_disparity: float | None = None
 
 
 def colorize_error(error: np.ndarray, max_error: float = 3.0) -> np.ndarray:
-    """HxW signed or absolute error -> HxWx3 uint8 RGB with the Inferno map.
+    """HxW signed or absolute error -> HxWx3 uint8 RGB with the Viridis map.
 
-    |error| is scaled linearly to `max_error` (default 3 px, so full brightness
-    marks exactly the bad-3 pixels); non-finite pixels (no ground truth) are black.
+    |error| is scaled linearly to `max_error` (default 3 px, so full yellow
+    marks exactly the bad-3 pixels); zero error is dark violet, so it stays
+    distinct from the black of non-finite pixels (no ground truth).
     """
     magnitude = np.abs(np.asarray(error, dtype=np.float32))
-    return _apply_colormap(magnitude / max_error, np.isfinite(magnitude), cv2.COLORMAP_INFERNO)
+    return _apply_colormap(magnitude / max_error, np.isfinite(magnitude), cv2.COLORMAP_VIRIDIS)
 
 
 def _parse_calib_value(text: str) -> Any:

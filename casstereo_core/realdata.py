@@ -83,6 +83,14 @@ def iter_pairs(root: PathLike) -> Iterator[PairRecord | SkippedPair]:
     return (_load_middlebury(scene) for scene in _middlebury_scenes(root))
 
 
+def count_pairs(root: PathLike) -> int:
+    """How many items (pairs and skipped pairs) iter_pairs(root) will yield."""
+    root = Path(root)
+    if detect_layout(root) == "kitti":
+        return len(_kitti_lefts(root))
+    return len(_middlebury_scenes(root))
+
+
 def _is_middlebury_scene(directory: Path) -> bool:
     """Whether `directory` holds any of the files of a Middlebury scene."""
     names = (*MIDDLEBURY_IMAGES, *MIDDLEBURY_GROUND_TRUTH, MIDDLEBURY_CALIB)

@@ -6,31 +6,32 @@ so both can be evaluated by the same code.
 
 Defaults: 3-way SGBM, 5x5 blocks, P1 = 8*cn*bs^2, P2 = 32*cn*bs^2 (cn = image
 channels), uniqueness 10, speckle window 100 / range 2, left-right check 1 px,
-pre-filter cap 63, colour input, and the left border padded with black
-columns (see below).  They were compared on 16 procedural scenes from the
-training seed range (seeds 1000-1015, 256x512, camera effects as in the
-held-out set, never the held-out seeds), search range 0..192, scored dense
-and pixel-weighted; time is the fastest of 9 runs of one pair, all settings
-in one session on a shared 2-core CPU:
+pre-filter cap 63, colour input, left border padded (see below).  They were
+compared on 16 procedural scenes from the training seed range (seeds
+1000-1015 of casstereo_core.data.scenes, 256x512, the held-out set's camera
+effects; never the held-out seeds), search range 0..192, scored dense and
+pixel-weighted.  Time is the fastest of 12 interleaved runs on one pair, on a
+shared, busy 2-core CPU, so only the ratios mean much:
 
     setting                   EPE   bad-1 %  bad-3 %  D1 %  density %  ms
-    3way, block 3            12.71   35.0     28.8    28.3    68.4      69
-    3way, block 5 (default)  13.16   34.7     29.3    28.9    70.4      69
-    3way, block 7            13.36   35.3     30.3    29.8    71.7      71
-    hh (8 paths), block 5    12.82   32.7     27.9    27.5    70.9     160
-    sgbm (5 paths), block 5  12.78   34.8     28.9    28.4    70.8      85
-    3way, block 5, grey      13.69   36.7     30.8    30.4    67.3      51
-    3way, block 5, no pad    17.83   47.5     35.4    34.8    42.9      41
-    3way, uniqueness 5       12.93   34.5     29.1    28.7    73.3      69
-    3way, uniqueness 15      12.98   34.9     29.5    29.1    67.8      69
+    3way, block 3            12.82   34.4     27.8    27.2    64.5      80
+    3way, block 5 (default)  13.23   34.1     28.2    27.6    66.3      78
+    3way, block 7            13.73   34.6     29.0    28.3    67.4      80
+    hh (8 paths), block 5    12.27   32.0     26.7    26.1    66.7     234
+    sgbm (5 paths), block 5  12.96   34.2     27.7    27.1    66.8     158
+    3way, block 5, grey      13.80   36.0     29.5    28.9    63.7      63
+    3way, block 5, no pad    18.61   48.6     36.8    36.1    42.4      51
+    3way, uniqueness 5       13.15   34.1     28.2    27.6    69.1      78
+    3way, uniqueness 15      13.25   34.2     28.3    27.6    63.7      78
 
-Block sizes 3-7, the path modes and the uniqueness ratio are within about a
-point of each other; "hh" is best by 1.4 points of bad-3 but 2.3x slower, so
-the defaults stay at 3-way with 5x5 colour blocks.  The one setting that
-matters is the border: OpenCV leaves the leftmost numDisparities columns
-without a disparity, so the images are padded on the left by that many black
-columns and the result cropped, which lets every pixel whose match lies inside
-the right image be matched (bad-3 35.4 -> 29.3 %, density 43 -> 70 %).
+Block size, path mode and uniqueness ratio move bad-3 by about a point; "hh"
+is best by 1.5 points but 3x slower, so the defaults stay at 3-way with 5x5
+colour blocks (pass mode="hh" for the last point).  The setting that matters
+is the border: OpenCV gives no disparity to the leftmost numDisparities
+columns, so both images are padded on the left by that many copies of their
+first column and the result is cropped back; matches that would fall left of
+the right image (d > x) are then discarded as impossible.  This recovers every
+pixel whose match lies inside the right image (bad-3 36.8 -> 28.2 %).
 """
 
 from __future__ import annotations

@@ -105,6 +105,13 @@ def _crop(text: str) -> tuple[int, int]:
     return h, w
 
 
+def _single_threaded_worker(worker_id: int) -> None:
+    """Data workers render on one OpenCV thread; the training process keeps the cores."""
+    import cv2
+    cv2.setNumThreads(1)
+    torch.set_num_threads(1)
+
+
 def load_checkpoint(path: Path, recipe: Recipe) -> dict:
     """Read a checkpoint (tensors and plain data only) and check it belongs to this run."""
     if not path.is_file():
@@ -197,7 +204,7 @@ def run(args: argparse.Namespace) -> int:
     remaining = max(0, args.steps - step)
     loader = DataLoader(dataset, batch_size=args.batch,
                         sampler=SeedRange(step * recipe.batch, remaining, args.batch, rank, world),
-                        num_workers=args.workers, persistent_workers=False,
+                        num_workers=args.workers, worker_init_fn=_single_threaded_worker,
                         prefetch_factor=4 if args.workers else None)
     val_pairs = heldout_set(args.val_pairs, *VAL_SIZE, preset.max_disparity) if rank == 0 else []
     out.mkdir(parents=True, exist_ok=True)

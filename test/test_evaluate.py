@@ -12,7 +12,9 @@ from casstereo_core.evaluate import (add_arguments, evaluate_pairs, rescale_pair
                                      synthetic_pairs)
 from casstereo_core.imageio import read_image, write_kitti_png, write_pfm, write_png
 from casstereo_core.metrics import stereo_metrics
-from casstereo_core.realdata import PairRecord, SkippedPair, detect_layout, iter_pairs
+from casstereo_core.progress import progress
+from casstereo_core.realdata import (PairRecord, SkippedPair, count_pairs, detect_layout,
+                                     iter_pairs)
 from casstereo_core.sgbm import SGBM
 
 CALIB = ("cam0=[100 0 40; 0 100 24; 0 0 1]\ncam1=[100 0 40; 0 100 24; 0 0 1]\n"
@@ -73,6 +75,7 @@ def kitti(tmp_path: Path) -> Path:
 
 def test_middlebury_layout_loads_good_and_names_bad_scenes(middlebury: Path) -> None:
     assert detect_layout(middlebury) == "middlebury"
+    assert count_pairs(middlebury) == 5
     items = {item.name: item for item in iter_pairs(middlebury)}
     assert sorted(items) == ["Alpha", "Beta", "Corrupt", "Missing", "Resized"]
     alpha, beta = items["Alpha"], items["Beta"]
@@ -95,6 +98,7 @@ def test_single_middlebury_scene_as_root(middlebury: Path) -> None:
 
 def test_kitti_layout(kitti: Path) -> None:
     assert detect_layout(kitti) == "kitti"
+    assert count_pairs(kitti) == 2
     items = list(iter_pairs(kitti))
     assert [item.name for item in items] == ["000000_10", "000001_10"]
     good, missing = items
@@ -150,7 +154,7 @@ def test_report_markdown_and_json(tmp_path: Path) -> None:
     assert header in markdown
     assert f"| SGBM | {report.overall['SGBM']['epe']:.3f} |" in markdown
     assert "dense" in report.note() and "background" in report.note()
-    assert "1 pairs skipped: gone (missing calib.txt)" in markdown
+    assert "1 pair skipped: gone (missing calib.txt)" in markdown
     assert "## Per pair: SGBM" in markdown and "| a |" in markdown
     document = json.loads(report.to_json())
     assert document["skipped"] == [{"name": "gone", "reason": "missing calib.txt"}]
@@ -202,14 +206,20 @@ def test_run_expected_failures(tmp_path: Path, middlebury: Path, capsys: pytest.
     assert err.startswith("error: ") and message in err and "\n" not in err
 
 
-def test_run_end_to_end_with_saved_weights(tmp_path: Path, middlebury: Path,
-                                           capsys: pytest.CaptureFixture) -> None:
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An untrained light_cas network saved as a weights file."""
     from casstereo_core import StereoEstimator
     from casstereo_core.weights import save_weights
 
     estimator = StereoEstimator.from_preset("light_cas")
-    weights = tmp_path / "net.safetensors"
-    save_weights(weights, estimator.model.state_dict(), estimator.preset, {"recipe": "test"})
+    path = tmp_path_factory.mktemp("weights") / "net.safetensors"
+    save_weights(path, estimator.model.state_dict(), estimator.preset, {"recipe": "test"})
+    return path
+
+
+def test_run_end_to_end_with_saved_weights(tmp_path: Path, middlebury: Path, weights: Path,
+                                           capsys: pytest.CaptureFixture) -> None:
     out = tmp_path / "out"
     args = parse("--weights", str(weights), "--data", str(middlebury), "--out", str(out))
     assert run(args) == 0
@@ -221,6 +231,23 @@ def test_run_end_to_end_with_saved_weights(tmp_path: Path, middlebury: Path,
     assert "3 pairs skipped" in (out / "eval.md").read_text()
     assert sorted(p.name for p in (out / "panels").iterdir()) == ["mb_Alpha.png", "mb_Beta.png"]
     assert read_image(out / "panels" / "mb_Alpha.png").shape == (3 * 48, 2 * 96, 3)
+
+
+def test_run_with_every_pair_skipped_fails_after_writing_the_report(
+        tmp_path: Path, middlebury: Path, weights: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "out"
+    args = parse("--weights", str(weights), "--data", str(middlebury / "Missing"), "--out",
+                 str(out), "--no-sgbm")
+    assert run(args) == 2
+    assert "error: no pair could be evaluated (1 skipped)" in capsys.readouterr().err
+    assert "Missing (missing im1.png)" in (out / "eval.md").read_text()
+
+
+def test_progress_passes_items_through() -> None:
+    assert list(progress(range(4), desc="t", unit="x", disable=True)) == [0, 1, 2, 3]
+    with progress(total=3, desc="t") as bar:
+        bar.update(3)
+        assert bar.n == 3
 
 
 def test_synthetic_pairs_from_heldout_set() -> None:

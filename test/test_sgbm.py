@@ -39,8 +39,19 @@ def test_constant_disparity_is_recovered() -> None:
     assert result.disparity.shape == gt.shape and result.disparity.dtype == np.float32
     metrics = stereo_metrics(result.disparity, gt)
     assert metrics["epe"] < 0.1 and metrics["bad1"] < 1.0
-    assert metrics["density"] > 70.0
-    assert np.isnan(result.disparity[:, :16]).all()
+    assert metrics["density"] > 85.0
+
+
+def test_border_padding_recovers_the_left_columns() -> None:
+    left, right, gt = constant_pair(96, 160, 13)
+    padded = SGBM(num_disparities=32).predict(left, right).disparity
+    unpadded = SGBM(num_disparities=32, pad_border=False).predict(left, right).disparity
+    assert np.isnan(unpadded[:, :32]).all()
+    assert np.isfinite(padded[:, 16:32]).mean() > 0.95
+    assert np.nanmax(np.abs(padded[:, 16:32] - 13)) < 0.5
+    columns = np.arange(160)[None, :].repeat(96, axis=0)
+    assert not (padded[np.isfinite(padded)] > columns[np.isfinite(padded)]).any()
+    assert stereo_metrics(padded, gt)["density"] > stereo_metrics(unpadded, gt)["density"] + 10
 
 
 def test_planar_disparity_is_recovered() -> None:

@@ -1,0 +1,31 @@
+"""Fixed held-out procedural pairs for validation, seeded outside any training range."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .camera import camera_effects
+from .scenes import SceneConfig, StereoSample, render_scene
+
+# Training uses seeds 0 .. ~1e8; held-out seeds start far above that.
+HELDOUT_SEED_BASE = 2_000_000_000
+_CAMERA_STREAM = 2
+
+
+def heldout_seeds(count: int = 40) -> list[int]:
+    """The seeds of the first ``count`` held-out samples."""
+    if count < 0:
+        raise ValueError(f"count must be non-negative, got {count}")
+    return [HELDOUT_SEED_BASE + i for i in range(count)]
+
+
+def heldout_set(count: int = 40, height: int = 256, width: int = 512,
+                max_disparity: float = 192.0) -> list[StereoSample]:
+    """Deterministic held-out pairs with realistic camera effects (no training-only augmentation)."""
+    samples = []
+    for seed in heldout_seeds(count):
+        sample = render_scene(seed, height, width, max_disparity, SceneConfig())
+        sample.left, sample.right = camera_effects(sample.left, sample.right,
+                                                   np.random.default_rng([seed, _CAMERA_STREAM]))
+        samples.append(sample)
+    return samples

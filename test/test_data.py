@@ -1,0 +1,224 @@
+"""Tests of the procedural stereo data generator (real rendering, small images)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import skimage.data
+import torch
+
+from casstereo_core.data import (
+    HELDOUT_SEED_BASE, ProceduralStereoDataset, SceneConfig, StereoSample, heldout_set, render_pair,
+)
+from casstereo_core.data.camera import camera_effects, training_effects
+from casstereo_core.data.scenes import make_layer, render_layers
+from casstereo_core.data.textures import FORBIDDEN_PHOTOS, PHOTO_NAMES, photo_bank, random_texture
+
+H, W, MAX_D = 96, 192, 48.0
+TRAINING_SEED_LIMIT = 10 ** 9  # the trainer draws at most this many seeds from base_seed 0
+
+
+def _arrays(sample: StereoSample) -> list[np.ndarray]:
+    return [sample.left, sample.right, sample.disparity, sample.occlusion, sample.disparity_right]
+
+
+def _warp_right_to_left(sample: StereoSample) -> np.ndarray:
+    """Right view sampled at (x - d(x), y) for every left pixel: HxWx3 float32."""
+    h, w = sample.disparity.shape
+    map_x = (np.arange(w, dtype=np.float32)[None, :] - sample.disparity).astype(np.float32)
+    map_y = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w)).astype(np.float32)
+    return cv2.remap(sample.right, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+
+
+def _colour_error(sample: StereoSample) -> np.ndarray:
+    return np.abs(_warp_right_to_left(sample) - sample.left.astype(np.float32)).mean(axis=2)
+
+
+@pytest.fixture(scope="module")
+def clean_samples() -> list[StereoSample]:
+    return [render_pair(seed, H, W, MAX_D, augment=False) for seed in range(6)]
+
+
+def test_same_seed_same_arrays_and_different_seeds_differ() -> None:
+    first, again = render_pair(11, H, W, MAX_D), render_pair(11, H, W, MAX_D)
+    for a, b in zip(_arrays(first), _arrays(again)):
+        np.testing.assert_array_equal(a, b)
+    other = render_pair(12, H, W, MAX_D)
+    assert not np.array_equal(first.left, other.left)
+    assert not np.array_equal(first.disparity, other.disparity)
+
+
+def test_augmentation_changes_views_but_not_ground_truth() -> None:
+    clean, augmented = render_pair(3, H, W, MAX_D, augment=False), render_pair(3, H, W, MAX_D, augment=True)
+    np.testing.assert_array_equal(clean.disparity, augmented.disparity)
+    np.testing.assert_array_equal(clean.occlusion, augmented.occlusion)
+    assert not np.array_equal(clean.left, augmented.left)
+    assert not np.array_equal(clean.right, augmented.right)
+
+
+@pytest.mark.parametrize("height,width,max_disparity", [(96, 192, 48.0), (75, 133, 8.0), (64, 256, 192.0)])
+def test_shapes_dtypes_and_disparity_range(height: int, width: int, max_disparity: float) -> None:
+    for seed in range(4):
+        s = render_pair(seed, height, width, max_disparity)
+        assert s.seed == seed
+        assert s.left.shape == s.right.shape == (height, width, 3)
+        assert s.left.dtype == s.right.dtype == np.uint8
+        assert s.disparity.shape == s.occlusion.shape == s.disparity_right.shape == (height, width)
+        assert s.disparity.dtype == np.float32 and s.occlusion.dtype == bool
+        assert np.isfinite(s.disparity).all() and np.isfinite(s.disparity_right).all()
+        assert s.disparity.min() >= 0.0
+        assert s.disparity.max() <= 1.1 * max_disparity + 1e-3
+
+
+@pytest.mark.parametrize("config,height,width,max_disparity", [
+    (SceneConfig(p_room=1.0, p_curved=1.0, p_holes=1.0), 48, 96, 48.0),
+    (SceneConfig(p_room=1.0, p_near_background=1.0, p_beyond_range=1.0, p_small_range=0.0), 48, 96, 48.0),
+    (SceneConfig(p_room=1.0, p_near_background=1.0), 40, 80, 1000.0),
+    (SceneConfig(p_thin=1.0), 8, 300, 100.0),
+])
+def test_extreme_configs_leave_no_holes(config: SceneConfig, height: int, width: int, max_disparity: float) -> None:
+    for seed in range(10):
+        s = render_pair(seed, height, width, max_disparity, config=config, augment=False)
+        assert np.isfinite(s.disparity).all() and np.isfinite(s.disparity_right).all()
+        assert 0.0 <= s.disparity.min() and s.disparity.max() <= 1.1 * max_disparity + 1e-3
+
+
+def test_scene_disparity_ranges_are_varied() -> None:
+    peaks = [render_pair(seed, 40, 80, 64.0, augment=False).disparity.max() for seed in range(40)]
+    assert min(peaks) < 0.35 * 64 and max(peaks) > 0.8 * 64
+
+
+def test_right_view_matches_left_at_visible_pixels_only(clean_samples: list[StereoSample]) -> None:
+    visible_errors, occluded_errors = [], []
+    for s in clean_samples:
+        error = _colour_error(s)
+        in_frame = np.arange(W)[None, :] - s.disparity >= 1.0
+        core = cv2.erode((~s.occlusion).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        visible_errors.append(error[core].mean())
+        occluded = s.occlusion & in_frame
+        if occluded.sum() > 50:
+            occluded_errors.append(error[occluded].mean())
+    assert max(visible_errors) < 4.0, visible_errors
+    assert occluded_errors and np.mean(occluded_errors) > 5 * np.mean(visible_errors), occluded_errors
+
+
+def test_occlusion_mask_consistent_with_right_disparity(clean_samples: list[StereoSample]) -> None:
+    for s in clean_samples:
+        x_right = np.rint(np.arange(W)[None, :] - s.disparity).astype(int)
+        seen = np.take_along_axis(s.disparity_right, np.clip(x_right, 0, W - 1), axis=1)
+        visible = ~s.occlusion
+        assert s.occlusion[x_right < 0].all()
+        assert (seen[visible] <= s.disparity[visible] + 1.0).all()
+        same_surface = np.abs(seen - s.disparity) < 1.0
+        assert same_surface[visible].mean() > 0.97
+        assert 0.0 < s.occlusion.mean() < 0.6
+
+
+def _flat_layer(x0: int, y0: int, h: int, w: int, disparity: float, value: int) -> object:
+    texture = np.full((h, w + 1, 3), value, np.uint8)
+    texture[:, ::2] //= 2  # vertical stripes so matching is unambiguous
+    return make_layer(x0, y0, np.ones((h, w), np.float32), texture, (0.0, 0.0, disparity))
+
+
+def test_handmade_square_occludes_exactly_its_disparity_jump() -> None:
+    background = _flat_layer(0, 0, 40, 120, 4.0, 200)
+    square = _flat_layer(50, 10, 20, 20, 14.0, 90)
+    s = render_layers([background, square], 40, 80)
+    assert np.all(s.disparity[10:30, 50:70] == 14.0) and s.disparity[0, 0] == 4.0
+    np.testing.assert_array_equal(s.right[10:30, 36:56], s.left[10:30, 50:70])
+    assert s.occlusion[20, 40:50].all() and not s.occlusion[20, 52:80].any()  # half-occlusion 10 px wide
+    assert s.occlusion[20, :4].all() and not s.occlusion[20, 5:40].any()  # left border
+
+
+def test_curved_layer_right_view_is_geometrically_consistent() -> None:
+    h, w = 48, 96
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    bump = 8.0 * (1.0 - ((xs - w / 2) / (w / 2)) ** 2)  # |d bump / dx| <= 0.34
+    rng = np.random.default_rng(0)
+    texture = random_texture(rng, h, w + 1, p_flat=0.0)
+    layer = make_layer(0, 0, np.ones((h, w), np.float32), texture, (0.1, 0.02, 3.0), bump=bump)
+    s = render_layers([layer], h, w)
+    x_right = np.arange(w, dtype=np.float32)[None, :]
+    source = x_right + s.disparity_right  # left x that each right pixel sees
+    expected = 0.1 * source + 0.02 * ys + 3.0 + 8.0 * (1.0 - ((source - w / 2) / (w / 2)) ** 2)
+    inside = source < w - 1
+    assert np.abs(s.disparity_right - expected)[inside].max() < 0.05
+
+
+def test_camera_effects_are_deterministic_and_keep_format() -> None:
+    s = render_pair(5, H, W, MAX_D, augment=False)
+    for effect in (camera_effects, training_effects):
+        a = effect(s.left, s.right, np.random.default_rng(1))
+        b = effect(s.left, s.right, np.random.default_rng(1))
+        for x, y in zip(a, b):
+            assert x.shape == (H, W, 3) and x.dtype == np.uint8
+            np.testing.assert_array_equal(x, y)
+
+
+def test_texture_bank_excludes_stereo_test_data() -> None:
+    assert "stereo_motorcycle" in FORBIDDEN_PHOTOS
+    assert "stereo_motorcycle" not in PHOTO_NAMES
+    bank = photo_bank()
+    assert [p.name for p in bank] == list(PHOTO_NAMES)
+    motorcycle = skimage.data.stereo_motorcycle()[:2]
+    for photo in bank:
+        for view in motorcycle:
+            assert not (photo.levels[0].shape == view.shape and np.array_equal(photo.levels[0], view))
+
+
+def test_textures_are_deterministic_uint8() -> None:
+    a = random_texture(np.random.default_rng(7), 33, 57, scale=1.3)
+    b = random_texture(np.random.default_rng(7), 33, 57, scale=1.3)
+    assert a.shape == (33, 57, 3) and a.dtype == np.uint8
+    np.testing.assert_array_equal(a, b)
+
+
+def test_heldout_set_is_deterministic_and_outside_training_seeds() -> None:
+    first, again = heldout_set(2, 48, 96, 32.0), heldout_set(2, 48, 96, 32.0)
+    assert [s.seed for s in first] == [HELDOUT_SEED_BASE, HELDOUT_SEED_BASE + 1]
+    assert HELDOUT_SEED_BASE >= TRAINING_SEED_LIMIT
+    for a, b in zip(first, again):
+        for x, y in zip(_arrays(a), _arrays(b)):
+            np.testing.assert_array_equal(x, y)
+    assert first[0].left.shape == (48, 96, 3)
+    with pytest.raises(ValueError, match="held-out"):
+        ProceduralStereoDataset(10, 48, 96, base_seed=HELDOUT_SEED_BASE - 5)
+
+
+def test_dataset_items() -> None:
+    ds = ProceduralStereoDataset(3, 48, 96, max_disparity=24.0, base_seed=40)
+    assert len(ds) == 3
+    item = ds[1]
+    assert set(item) == {"left", "right", "disparity"}
+    assert item["left"].shape == item["right"].shape == (3, 48, 96)
+    assert item["disparity"].shape == (48, 96)
+    assert all(v.dtype == torch.float32 for v in item.values())
+    assert 0.0 <= float(item["left"].min()) and float(item["right"].max()) <= 1.0
+    reference = render_pair(41, 48, 96, 24.0)
+    np.testing.assert_array_equal(item["disparity"].numpy(), reference.disparity)
+    np.testing.assert_allclose(item["left"].permute(1, 2, 0).numpy() * 255.0, reference.left, atol=1e-3)
+    batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=2)))
+    assert batch["left"].shape == (2, 3, 48, 96)
+    with pytest.raises(IndexError):
+        ds[3]
+
+
+@pytest.mark.parametrize("kwargs,field", [
+    ({"p_room": 1.5}, "p_room"),
+    ({"object_count": (5, 2)}, "object_count"),
+    ({"main_range": (0.8, 0.2)}, "main_range"),
+    ({"beyond_factor": 0.5}, "beyond_factor"),
+    ({"p_small_range": 0.7, "p_beyond_range": 0.6}, "p_beyond_range"),
+])
+def test_scene_config_validation_names_the_field(kwargs: dict, field: str) -> None:
+    with pytest.raises(ValueError, match=field):
+        SceneConfig(**kwargs)
+
+
+def test_scene_config_knobs_take_effect() -> None:
+    bare = SceneConfig(object_count=(0, 0), p_room=0.0, p_textureless=1.0, scale_log2=(0.0, 0.0))
+    s = render_pair(2, H, W, MAX_D, config=bare, augment=False)
+    slope_x = np.diff(s.disparity, axis=1)
+    assert np.ptp(slope_x) < 1e-3  # a single background plane
+    assert np.abs(np.diff(s.left.astype(np.float32), axis=1)).mean() < 3.0  # textureless: faint noise only
