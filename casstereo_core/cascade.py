@@ -78,8 +78,9 @@ class CascadeStage(nn.Module):
 
     def forward(self, left: tuple[torch.Tensor, torch.Tensor | None],
                 right: tuple[torch.Tensor, torch.Tensor | None], hypotheses: torch.Tensor,
-                all_heads: bool = False) -> StageOutput:
-        """hypotheses: B x D x h x w in full-resolution pixels."""
+                max_disparity: float, all_heads: bool = False) -> StageOutput:
+        """hypotheses: B x D x h x w in full-resolution pixels; planes beyond
+        ``max_disparity`` get no probability."""
         spec = self.spec
         b, d, h, w = hypotheses.shape
         if d != spec.planes or left[0].shape[-2:] != (h, w):
@@ -94,6 +95,8 @@ class CascadeStage(nn.Module):
         if scores[0].shape[1] != d:
             scores = [F.interpolate(s.unsqueeze(1), size=(d, h, w), mode="trilinear",
                                     align_corners=False).squeeze(1) for s in scores]
+        beyond = hypotheses > max_disparity
+        scores = [s.masked_fill(beyond, float("-inf")) for s in scores]
         results = [soft_argmin(s, hypotheses) for s in scores]
         fulls = [self.upsampler(disp, left[0]) for disp, _ in results]
         disparity, probability = results[-1]
@@ -118,7 +121,11 @@ class CascadeStereo(nn.Module):
                              f"{tuple(left.shape)} and {tuple(right.shape)}")
         if left.shape[-2] % multiple or left.shape[-1] % multiple:
             raise ValueError(f"input size {tuple(left.shape[-2:])} is not a multiple of {multiple}; pad first")
-        max_disparity = float(max_disparity or self.preset.max_disparity)
+        trained = self.preset.max_disparity
+        max_disparity = float(max_disparity or trained)
+        if max_disparity > trained:
+            raise ValueError(f"max_disparity {max_disparity:g} exceeds the preset's range {trained:g}; "
+                             f"run at a lower scale instead")
         batch = left.shape[0]
         with timer("features"):
             pyramid = self.features(torch.cat([left, right], dim=0))
@@ -129,12 +136,12 @@ class CascadeStereo(nn.Module):
                 lf = (feat[:batch], None if concat is None else concat[:batch])
                 rf = (feat[batch:], None if concat is None else concat[batch:])
                 if k == 0:
-                    hypotheses = uniform_hypotheses(spec.planes, max_disparity / spec.planes, feat[:batch])
+                    hypotheses = uniform_hypotheses(spec.planes, spec.interval, feat[:batch])
                 else:
                     center = F.avg_pool2d(outputs[-1].full.detach(), spec.stride)
                     spread = local_spread(center) if spec.spread else None
                     hypotheses = residual_hypotheses(center, spec.planes, spec.interval, max_disparity, spread)
-                outputs.append(stage(lf, rf, hypotheses, all_heads))
+                outputs.append(stage(lf, rf, hypotheses, max_disparity, all_heads))
         last = outputs[-1]
         radius = max(1.0, self.stages[-1].spec.interval)
         conf = confidence(last.probability, last.hypotheses, last.disparity, radius)

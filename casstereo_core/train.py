@@ -205,6 +205,7 @@ def run(args: argparse.Namespace) -> int:
     loader = DataLoader(dataset, batch_size=args.batch,
                         sampler=SeedRange(step * recipe.batch, remaining, args.batch, rank, world),
                         num_workers=args.workers, worker_init_fn=_single_threaded_worker,
+                        multiprocessing_context="spawn" if args.workers else None,
                         prefetch_factor=4 if args.workers else None)
     val_pairs = heldout_set(args.val_pairs, *VAL_SIZE, preset.max_disparity) if rank == 0 else []
     out.mkdir(parents=True, exist_ok=True)
