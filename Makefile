@@ -16,9 +16,9 @@ VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.casstereo-installed
 
 # Files whose change calls for a reinstall: the pins, the packaging, and
-# the data files that setup.py copies into $(VENV)/share.
+# the data files that setup.py copies into $(VENV)/share and $(VENV)/lib.
 INSTALL_INPUTS := requirements.txt setup.py setup.cfg package.xml \
-	$(wildcard resource/* config/*.yaml config/presets/*.yaml launch/*.py)
+	$(wildcard resource/* launchers/* config/*.yaml config/presets/*.yaml launch/*.py)
 
 # The pip-installed ROS 2 packages keep their ament index in the venv.
 export AMENT_PREFIX_PATH := $(VENV_ABS)
@@ -33,8 +33,9 @@ $(STAMP): $(INSTALL_INPUTS)
 	$(VPY) -m pip install -r requirements.txt
 	$(VPY) -m pip install --no-deps --no-build-isolation -e .
 	@# setuptools' editable wheels leave data_files out, so put the ament
-	@# marker, package.xml and config/launch files into $(VENV)/share too
-	@# (what `pip install .` would do): get_package_share_directory works.
+	@# marker, package.xml and config/launch files into $(VENV)/share and
+	@# the launchers into $(VENV)/lib/casstereo_ros too (what `pip install .`
+	@# would do): get_package_share_directory and `ros2 run` work.
 	$(VPY) -W ignore setup.py -q install_data --install-dir=$(VENV_ABS)
 	touch $@
 

@@ -19,6 +19,10 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>stereo_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <!-- launch/stereo.launch.py -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
 
   <!-- Python libraries, by rosdep key (rosdistro rosdep/python.yaml). -->
   <exec_depend>python3-numpy</exec_depend>

@@ -12,19 +12,46 @@ config files and the launch files where ``colcon build`` and
 ``ament_index_python`` expect them (``<prefix>/share/...``).
 """
 
+import os
 from glob import glob
 
-from setuptools import find_packages, setup
+from setuptools import Distribution, find_packages, setup
+
+# setuptools has no install_data of its own; this is the (distutils) one it runs.
+install_data = Distribution().get_command_class('install_data')
 
 PACKAGE_NAME = 'casstereo_ros'
 SHARE = f'share/{PACKAGE_NAME}'
 
 # Executables. colcon installs them into lib/casstereo_ros (see setup.cfg),
 # which is where `ros2 run casstereo_ros <name>` looks; pip puts them in
-# <venv>/bin. Later issues append `stereo_node` and `replay` here.
+# <venv>/bin. Later issues append `replay` here.
 CONSOLE_SCRIPTS = [
     'casstereo = casstereo_core.cli:main',
+    'stereo_node = casstereo_ros.node:main',
 ]
+
+# pip puts the console scripts into <prefix>/bin, so for `ros2 run` in a pip-installed
+# prefix each ROS executable also gets a launcher in lib/casstereo_ros that runs
+# <prefix>/bin/<name> (see launchers/).
+LAUNCHERS = ['launchers/stereo_node']
+
+
+class InstallDataWithLaunchers(install_data):
+    """install_data, plus LAUNCHERS in <prefix>/lib/casstereo_ros unless this same install
+    has put the console scripts there (colcon, through setup.cfg's install_scripts)."""
+
+    def run(self):
+        lib_dir = os.path.abspath(os.path.join(self.install_dir, 'lib', PACKAGE_NAME))
+        scripts_dir = self.get_finalized_command('install').install_scripts
+        scripts_in_lib = (self.distribution.have_run.get('install_scripts')
+                          and os.path.abspath(scripts_dir) == lib_dir)
+        if not scripts_in_lib:
+            self.data_files = [*self.data_files, (f'lib/{PACKAGE_NAME}', LAUNCHERS)]
+        super().run()
+        for path in self.get_outputs():
+            if os.path.dirname(os.path.abspath(path)) == lib_dir:
+                os.chmod(path, 0o755)
 
 # torch is deliberately absent: an unpinned `torch` requirement makes pip
 # pull the multi-GB CUDA build. The exact pin lives in requirements.txt;
@@ -63,6 +90,7 @@ setup(
     install_requires=INSTALL_REQUIRES,
     extras_require={'test': ['pytest']},
     zip_safe=False,
+    cmdclass={'install_data': InstallDataWithLaunchers},
     entry_points={
         'console_scripts': CONSOLE_SCRIPTS,
     },

@@ -1,4 +1,4 @@
-"""The `casstereo` command line: infer, info, eval, train, demo."""
+"""The `casstereo` command line: infer, info, eval, train (the ROS-free subcommands)."""
 from __future__ import annotations
 
 import argparse
@@ -69,11 +69,6 @@ def cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_demo(args: argparse.Namespace) -> int:
-    from .demo import run_demo
-    return run_demo(args)
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="casstereo", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -90,11 +85,6 @@ def build_parser() -> argparse.ArgumentParser:
     info = sub.add_parser("info", help="print a weights file's preset and provenance")
     info.add_argument("weights")
     info.set_defaults(func=cmd_info)
-
-    demo = sub.add_parser("demo", help="run the shipped model on a synthetic pair, write PNGs")
-    demo.add_argument("--out", default="out/demo")
-    _add_model_arguments(demo)
-    demo.set_defaults(func=cmd_demo)
 
     from . import evaluate, train
     ev = sub.add_parser("eval", help="accuracy against ground truth, beside tuned SGBM")

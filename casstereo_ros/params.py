@@ -49,7 +49,7 @@ class StereoParams:
                                "at the input size", bounds=(0.1, 2.0))
     confidence_threshold: float = _param(0.0, "pixels with a lower confidence are invalid (NaN) in "
                                               "disparity, depth and points", bounds=(0.0, 1.0))
-    publish_depth: bool = _param(True, "publish depth (and need a non-zero baseline)")
+    publish_depth: bool = _param(True, "publish depth (needs a non-zero baseline)")
     publish_confidence: bool = _param(True, "publish confidence (32FC1 in [0, 1])")
     publish_color: bool = _param(True, "publish disparity/color (rgb8) for image viewers")
     publish_points: bool = _param(False, "publish points2 (organised PointCloud2 with rgb)")
@@ -157,8 +157,9 @@ def defaults() -> dict[str, Any]:
 
 
 def load_yaml(path: str | Path, node_name: str = NODE_NAME) -> StereoParams:
-    """Params from a ROS 2 parameter file: ``<node_name>:`` (or ``/**:``, or a namespaced
-    ``/ns/<node_name>:``) ``ros__parameters: {...}``; other nodes' sections are ignored."""
+    """Params from a ROS 2 parameter file: ``<node_name>:`` (or ``/**:``, ``/**/<node_name>:``,
+    ``/ns/<node_name>:``) ``ros__parameters: {...}``, later sections overriding earlier ones;
+    other nodes' sections are ignored."""
     path = Path(path)
     try:
         document = yaml.safe_load(path.read_text())

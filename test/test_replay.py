@@ -1,0 +1,165 @@
+"""`casstereo replay`: real MCAP bags in and out, the node's pipeline, errors, interruption."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from casstereo_core import StereoEstimator
+from casstereo_core.data import render_pair
+from casstereo_core.weights import save_weights
+from casstereo_ros.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+TS = get_typestore(Stores.ROS2_JAZZY)
+H, W, FX, BASELINE, DOFFS = 96, 128, 100.0, 0.1, 2.0
+START = 1_600_000_000 * 10 ** 9
+
+
+def _msg(name, **kw):
+    return TS.types[name](**kw)
+
+
+def _header(ns, frame):
+    return _msg("std_msgs/msg/Header", stamp=_msg("builtin_interfaces/msg/Time", sec=ns // 10 ** 9,
+                                                  nanosec=ns % 10 ** 9), frame_id=frame)
+
+
+def _info(header, tx, cx):
+    p = np.array([FX, 0, cx, tx, 0, FX, H / 2, 0, 0, 0, 1, 0], dtype=np.float64)
+    k = np.array([FX, 0, cx, 0, FX, H / 2, 0, 0, 1], dtype=np.float64)
+    roi = _msg("sensor_msgs/msg/RegionOfInterest", x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+    return _msg("sensor_msgs/msg/CameraInfo", header=header, height=H, width=W, distortion_model="plumb_bob",
+                d=np.zeros(5), k=k, r=np.eye(3).ravel(), p=p, binning_x=0, binning_y=0, roi=roi)
+
+
+def _image(header, array, encoding):
+    data = np.frombuffer(np.ascontiguousarray(array).tobytes(), dtype=np.uint8)
+    return _msg("sensor_msgs/msg/Image", header=header, height=array.shape[0], width=array.shape[1],
+                encoding=encoding, is_bigendian=0, step=data.size // array.shape[0], data=data)
+
+
+def write_bag(path, frames, topics=("left", "right", "left_info", "right_info", "gt")):
+    """A bag written by rosbags' own writer: rgb8 pairs, camera_info with a principal-point
+    offset DOFFS, ground truth in the rectified pixel grid."""
+    names = {"left": ("/left/image_rect", "sensor_msgs/msg/Image"),
+             "right": ("/right/image_rect", "sensor_msgs/msg/Image"),
+             "left_info": ("/left/camera_info", "sensor_msgs/msg/CameraInfo"),
+             "right_info": ("/right/camera_info", "sensor_msgs/msg/CameraInfo"),
+             "gt": ("/gt/disparity", "sensor_msgs/msg/Image")}
+    samples = []
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conns = {k: writer.add_connection(names[k][0], names[k][1], typestore=TS) for k in topics}
+        for i in range(frames):
+            ns = START + i * 100_000_000
+            s = render_pair(500 + i, H, W, 24.0, augment=False)
+            samples.append(s)
+            lh, rh = _header(ns, "left"), _header(ns, "right")
+            msgs = {"left": _image(lh, s.left, "rgb8"), "right": _image(rh, s.right, "rgb8"),
+                    "left_info": _info(lh, 0.0, W / 2), "right_info": _info(rh, -FX * BASELINE, W / 2 - DOFFS),
+                    "gt": _image(lh, s.disparity.astype(np.float32), "32FC1")}
+            for k in topics:
+                writer.write(conns[k], ns, TS.serialize_cdr(msgs[k], msgs[k].__msgtype__))
+    return samples
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    root = tmp_path_factory.mktemp("replay")
+    est = StereoEstimator.from_preset("light_cas")
+    weights = root / "untrained.safetensors"
+    save_weights(weights, est.model.state_dict(), est.preset, {"note": "untrained, for plumbing tests"})
+    params = root / "params.yaml"
+    params.write_text(f"stereo_node:\n  ros__parameters:\n    weights: {weights}\n    max_disparity: 48.0\n")
+    samples = write_bag(root / "in", 3)
+    return root, est, params, samples
+
+
+def _read(path):
+    with AnyReader([Path(path)]) as reader:
+        return {c.topic: [(t, reader.deserialize(raw, c.msgtype)) for c, t, raw in reader.messages([c])]
+                for c in reader.connections}
+
+
+def test_replay_writes_a_complete_bag(setup, capsys):
+    root, est, params, samples = setup
+    out = root / "out"
+    assert main(["replay", str(root / "in"), "-o", str(out), "--params", str(params)]) == 0
+    printed = capsys.readouterr().out
+    assert "pairs processed: 3" in printed and "accuracy vs ground truth (3 frames" in printed
+    topics = _read(out)
+    assert {"/disparity", "/disparity/image", "/depth", "/confidence", "/disparity/color",
+            "/diagnostics"} <= set(topics)
+    stamps = [START + i * 100_000_000 for i in range(3)]
+    assert [t for t, _ in topics["/disparity"]] == stamps
+    for i, (t, msg) in enumerate(topics["/disparity"]):
+        assert msg.header.stamp.sec * 10 ** 9 + msg.header.stamp.nanosec == stamps[i]
+        got = np.frombuffer(msg.image.data, dtype=np.float32).reshape(H, W)
+        expected = est.predict(samples[i].left, samples[i].right, max_disparity=48.0).disparity - DOFFS
+        assert np.allclose(got, expected, atol=1e-4, equal_nan=True)
+        assert msg.f == pytest.approx(FX) and msg.t == pytest.approx(BASELINE)
+    with open(out / "out.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+        assert summary.statistics.message_count == sum(len(v) for v in topics.values())
+    report = json.loads((out / "summary.json").read_text())
+    assert report["pairs_processed"] == 3 and report["partial"] is False
+    assert report["accuracy"]["frames"] == 3 and report["accuracy"]["epe"] > 0
+    assert set(report["timings_ms"]) >= {"features", "stage1", "total"}
+    assert len((out / "frames.csv").read_text().splitlines()) == 4
+    assert main(["replay", str(root / "in"), "-o", str(out), "--params", str(params)]) == 2
+    assert "exists (pass --overwrite" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kind", ["truncated", "missing_topic", "absent", "empty"])
+def test_bad_input_bags(setup, capsys, kind, tmp_path):
+    root, _, params, _ = setup
+    bag = tmp_path / "bad"
+    if kind == "truncated":
+        write_bag(bag, 2)
+        mcap = bag / "bad.mcap"
+        mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+        expected = "cannot read input bag"
+    elif kind == "missing_topic":
+        write_bag(bag, 1, topics=("left", "right", "left_info"))
+        expected = "topic /right/camera_info is not in"
+    elif kind == "absent":
+        expected = "does not exist"
+    else:
+        write_bag(bag, 0)
+        expected = "holds no messages"
+    out = tmp_path / "out"
+    assert main(["replay", str(bag), "-o", str(out), "--params", str(params)]) == 2
+    err = capsys.readouterr().err
+    assert expected in err and err.count("\n") == 1 and "Traceback" not in err
+    assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
+
+
+def test_interrupted_replay_leaves_a_valid_partial_bag(setup, tmp_path):
+    root, _, params, _ = setup
+    write_bag(tmp_path / "long", 40)
+    out = tmp_path / "out"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "-m", "casstereo_ros.cli", "replay", str(tmp_path / "long"),
+                             "-o", str(out), "--params", str(params)], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while time.time() < deadline and not any(p.name.startswith(".out.partial") for p in tmp_path.iterdir()):
+        time.sleep(0.2)
+    time.sleep(4)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr[-400:]
+    assert "partial bag" in stdout
+    report = json.loads((out / "summary.json").read_text())
+    topics = _read(out)
+    assert report["partial"] is True and 0 < report["pairs_processed"] < 40
+    assert len(topics["/disparity"]) == report["pairs_processed"]
