@@ -59,7 +59,7 @@ class SceneConfig:
     p_textureless: float = 0.12
     p_small_range: float = 0.15
     p_beyond_range: float = 0.05
-    main_range: tuple[float, float] = (0.25, 1.0)
+    main_range: tuple[float, float] = (0.15, 0.8)
     small_range: tuple[float, float] = (0.02, 0.25)
     beyond_factor: float = 1.1
     scale_log2: tuple[float, float] = (-0.2, 0.4)
