@@ -25,16 +25,18 @@ SHARE = f'share/{PACKAGE_NAME}'
 
 # Executables. colcon installs them into lib/casstereo_ros (see setup.cfg),
 # which is where `ros2 run casstereo_ros <name>` looks; pip puts them in
-# <venv>/bin. Later issues append `replay` here.
+# <venv>/bin. `casstereo` is the ROS-side wrapper of casstereo_core's command line
+# (it adds `replay` and `demo`); `python -m casstereo_core.cli` stays ROS-free.
 CONSOLE_SCRIPTS = [
-    'casstereo = casstereo_core.cli:main',
+    'casstereo = casstereo_ros.cli:main',
     'stereo_node = casstereo_ros.node:main',
+    'replay = casstereo_ros.replay:main',
 ]
 
 # pip puts the console scripts into <prefix>/bin, so for `ros2 run` in a pip-installed
 # prefix each ROS executable also gets a launcher in lib/casstereo_ros that runs
 # <prefix>/bin/<name> (see launchers/).
-LAUNCHERS = ['launchers/stereo_node']
+LAUNCHERS = ['launchers/stereo_node', 'launchers/replay']
 
 
 class InstallDataWithLaunchers(install_data):
@@ -86,6 +88,7 @@ setup(
         (f'{SHARE}/config', sorted(glob('config/*.yaml'))),
         (f'{SHARE}/config/presets', sorted(glob('config/presets/*.yaml'))),
         (f'{SHARE}/launch', sorted(glob('launch/*.py'))),
+        *[(f'{SHARE}/{bag}', sorted(glob(f'{bag}/*'))) for bag in sorted(glob('bags/*'))],
     ],
     install_requires=INSTALL_REQUIRES,
     extras_require={'test': ['pytest']},

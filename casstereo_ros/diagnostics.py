@@ -191,7 +191,7 @@ class StereoDiagnostics:
         if not recent:
             return OK, "running"
         worst = max(recent, key=lambda p: (p.level, p.time))
-        return worst.level, f"{worst.kind}: {worst.message}" if worst.kind != "dropped" else worst.message
+        return worst.level, (worst.message if worst.kind == "dropped" else f"{worst.kind}: {worst.message}")
 
     def _values(self, now: float) -> dict[str, str]:
         values = {f"input rate {s} (Hz)": f"{m.rate(now):.2f}" for s, m in self._arrivals.items()}

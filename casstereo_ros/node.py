@@ -7,6 +7,7 @@ is loaded before it is accepted) and then applied without restarting.
 """
 from __future__ import annotations
 
+import gc
 import posixpath
 import sys
 import threading
@@ -89,6 +90,7 @@ class ThrottledLog:
         self._lock = threading.Lock()
 
     def __call__(self, level: str, key: str, message: str) -> None:
+        """Log ``message`` at ``level`` ("error" or "warning") unless ``key`` logged recently."""
         now = time.monotonic()
         with self._lock:
             if now - self._last.get(key, -self._period_s) < self._period_s:
@@ -96,8 +98,12 @@ class ThrottledLog:
                 return
             held = self._held.pop(key, 0)
             self._last[key] = now
-        suffix = f" ({held} more since the last report)" if held else ""
-        getattr(self._logger, level)(f"{message}{suffix}")
+        line = f"{message} ({held} more since the last report)" if held else message
+        # rclpy fixes the severity of each call site, so each level has its own call.
+        if level == "error":
+            self._logger.error(line)
+        else:
+            self._logger.warning(line)
 
 
 def _stamp_ns(msg: Any) -> int:
@@ -199,7 +205,7 @@ class StereoNode(Node):
         self._diag.sync_stats(stats.discarded, stats.non_monotonic, now)
         if sum(stats.non_monotonic.values()) > before:
             self._log("warning", "non_monotonic_stamp", f"stamp on {self._topics[stream]} did not increase "
-                                                        "(time jumped back: queues reset)")
+                                                        "(a repeat is dropped, a jump back resets the queues)")
         if matched is not None:
             dropped = self._slot.put(matched)
             self._diag.synchronised(now, dropped)
@@ -222,8 +228,15 @@ class StereoNode(Node):
     def _work(self) -> None:
         while not self._slot.closed:
             frame = self._slot.take(timeout=0.2)
-            if frame is not None:
+            if frame is None:
+                continue
+            try:
                 self._process(frame)
+            except Exception as exc:  # noqa: BLE001 - the thread must outlive any one frame
+                if self._slot.closed:  # shutting down under a frame that outlived WORKER_JOIN_S
+                    return
+                self._diag.failure(f"{type(exc).__name__}: {exc}", time.monotonic())
+                self._log("error", "failure", f"frame failed: {type(exc).__name__}: {exc}")
 
     def _process(self, frame: tuple[Any, ...]) -> None:
         pipeline = self._pipeline
@@ -233,20 +246,11 @@ class StereoNode(Node):
         except InputError as exc:
             self._input_error(exc)
             return
-        except Exception as exc:  # noqa: BLE001 - any failure of the network is reported, not fatal
-            self._diag.failure(f"{type(exc).__name__}: {exc}", time.monotonic())
-            self._log("error", "failure", f"inference failed: {type(exc).__name__}: {exc}")
-            return
         for warning in result.warnings:
             self._diag.frame_warning(warning.kind, warning.message, time.monotonic())
             self._log("warning", warning.kind, f"{warning.kind}: {warning.message}")
-        try:
-            for topic, msg in result.outputs.items():
-                self._publishers_by_topic[topic].publish(msg)
-        except Exception:
-            if self._slot.closed:  # shutting down under a frame that outlived WORKER_JOIN_S
-                return
-            raise
+        for topic, msg in result.outputs.items():
+            self._publishers_by_topic[topic].publish(msg)
         latency = self.get_clock().now() - Time.from_msg(result.header.stamp)
         self._diag.published(time.monotonic(), result.timings_ms, latency.nanoseconds / 1e6)
 
@@ -313,10 +317,15 @@ def main(args: list[str] | None = None) -> int:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # SIGINT/SIGTERM shut the context down while the executor was taking a message
     finally:
         node.stop()
         node.destroy_node()
         rclpy.try_shutdown()
+    gc.collect()  # free that interrupted rclpy task now, not noisily at interpreter exit
     return 0
 
 

@@ -31,7 +31,7 @@ from .conversions import (DecodedImage, InputError, StereoGeometry, array_to_ima
 from .params import StereoParams
 
 __all__ = ["FrameResult", "FrameWarning", "InputError", "INPUT_ERROR_KINDS", "OUTPUT_TYPES",
-           "StereoPipeline", "WARNING_KINDS", "load_estimator", "set_torch_threads"]
+           "StereoPipeline", "WARNING_KINDS", "enabled_outputs", "load_estimator", "set_torch_threads"]
 
 # Output topic (relative to the node's namespace) -> message type, in publishing order.
 OUTPUT_TYPES: dict[str, type] = {
@@ -70,6 +70,11 @@ class FrameResult:
     header: Header
     timings_ms: dict[str, float] = field(default_factory=dict)
     warnings: list[FrameWarning] = field(default_factory=list)
+
+
+def enabled_outputs(params: StereoParams) -> dict[str, type]:
+    """Output topic -> message type of the outputs the params switch on."""
+    return {t: m for t, m in OUTPUT_TYPES.items() if t not in _SWITCHES or getattr(params, _SWITCHES[t])}
 
 
 def load_estimator(params: StereoParams) -> StereoEstimator:
@@ -116,8 +121,7 @@ class StereoPipeline:
 
     def output_topics(self) -> dict[str, type]:
         """Topics this configuration can publish (depth and points2 need a non-zero baseline)."""
-        return {t: m for t, m in OUTPUT_TYPES.items()
-                if t not in _SWITCHES or getattr(self.params, _SWITCHES[t])}
+        return enabled_outputs(self.params)
 
     def process(self, left_image: Image | CompressedImage, right_image: Image | CompressedImage,
                 left_info: CameraInfo, right_info: CameraInfo) -> FrameResult:

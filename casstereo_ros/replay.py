@@ -31,8 +31,8 @@ from .bag_output import BagOutput, ros_type_name, summary_json
 from .conversions import InputError, image_to_array, stereo_geometry
 from .diagnostics import StereoDiagnostics
 from .params import ParamError, StereoParams, load_yaml
-from .pipeline import (INPUT_ERROR_KINDS, OUTPUT_TYPES, WARNING_KINDS, StereoPipeline, load_estimator,
-                       set_torch_threads)
+from .pipeline import (INPUT_ERROR_KINDS, OUTPUT_TYPES, WARNING_KINDS, StereoPipeline, enabled_outputs,
+                       load_estimator, set_torch_threads)
 from .replay_panel import PanelCollector
 from .sync import TimeSynchronizer
 
@@ -300,10 +300,10 @@ def load_params(path: Path | None) -> StereoParams:
     return load_yaml(path)
 
 
-def output_topics(pipeline: StereoPipeline, topics: ReplayTopics, connections: dict[str, Any],
+def output_topics(params: StereoParams, topics: ReplayTopics, connections: dict[str, Any],
                   gt_connection: Any, copy_inputs: bool) -> dict[str, str]:
     """Every topic the output bag will hold -> its type (registered before writing)."""
-    out = {topics.outputs[t]: ros_type_name(kind) for t, kind in pipeline.output_topics().items()}
+    out = {topics.outputs[t]: ros_type_name(kind) for t, kind in enabled_outputs(params).items()}
     out[DIAGNOSTICS_TOPIC] = ros_type_name(DiagnosticArray)
     if copy_inputs:
         for connection in [*connections.values(), *([gt_connection] if gt_connection else [])]:
@@ -329,12 +329,12 @@ def replay(args: argparse.Namespace) -> int:
         if gt_connection is not None and gt_connection.msgtype != ros_type_name(Image):
             raise ReplayError(f"ground-truth topic {topics.ground_truth} is {gt_connection.msgtype}, "
                               "expected sensor_msgs/msg/Image (32FC1)")
-        set_torch_threads(params.torch_threads)
-        pipeline = StereoPipeline(params, load_estimator(params))
         if args.live:
             from .replay_live import live_replay
-            return live_replay(args, params, pipeline, reader, topics, connections, gt_connection)
-        output = BagOutput(args.output, output_topics(pipeline, topics, connections, gt_connection,
+            return live_replay(args, params, reader, topics, connections, gt_connection)
+        set_torch_threads(params.torch_threads)
+        pipeline = StereoPipeline(params, load_estimator(params))
+        output = BagOutput(args.output, output_topics(params, topics, connections, gt_connection,
                                                       args.copy_inputs), args.overwrite, args.compress)
         panel = PanelCollector(args.panel, pipeline.max_disparity) if args.panel else None
         runner = OfflineReplay(params, pipeline, topics, connections, gt_connection, output, args.copy_inputs,

@@ -24,7 +24,7 @@ from casstereo_core.progress import progress
 
 from .bag_output import BagOutput, summary_json
 from .params import StereoParams
-from .pipeline import StereoPipeline
+from .pipeline import enabled_outputs
 from .conversions import image_to_array, stereo_geometry
 from .replay import (DIAGNOSTICS_TOPIC, FrameMetrics, ReplayError, ReplayTopics, _clean, _stamp_ns, _time_msg,
                      format_summary, output_topics)
@@ -70,11 +70,12 @@ class LiveRecorder:
             self.output.write(DIAGNOSTICS_TOPIC, self.bag_start_ns + int(elapsed * 1e9), msg)
 
 
-def live_replay(args: argparse.Namespace, params: StereoParams, pipeline: StereoPipeline, reader: Any,
-                topics: ReplayTopics, connections: dict[str, Any], gt_connection: Any) -> int:
-    """Play, record, summarise; returns the exit status (0, 130 interrupted)."""
-    kinds = pipeline.output_topics()
-    output = BagOutput(args.output, output_topics(pipeline, topics, connections, gt_connection, args.copy_inputs),
+def live_replay(args: argparse.Namespace, params: StereoParams, reader: Any, topics: ReplayTopics,
+                connections: dict[str, Any], gt_connection: Any) -> int:
+    """Play, record, summarise; returns the exit status (0, 130 interrupted). ``params`` (the
+    running node's parameter file, if given) say which outputs to record."""
+    kinds = enabled_outputs(params)
+    output = BagOutput(args.output, output_topics(params, topics, connections, gt_connection, args.copy_inputs),
                        args.overwrite, args.compress)
     rclpy.init()
     node = rclpy.create_node("casstereo_replay")

@@ -30,7 +30,8 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 PKG = 'casstereo_ros'
 FIRST_PARTY = {'casstereo_core', 'casstereo_ros'}
-ENTRY_POINT = 'casstereo = casstereo_core.cli:main'
+ENTRY_POINTS = {'casstereo': 'casstereo_ros.cli:main', 'stereo_node': 'casstereo_ros.node:main',
+                'replay': 'casstereo_ros.replay:main'}
 MARKER = f'share/ament_index/resource_index/packages/{PKG}'
 BUILD_TIMEOUT_S = 240
 
@@ -181,8 +182,8 @@ def test_wheel_holds_ament_files_presets_and_console_script(wheel):
                          if n.endswith('.dist-info/METADATA'))
         entry_points = zf.read(f'{dist_info}/entry_points.txt').decode()
         metadata = zf.read(f'{dist_info}/METADATA').decode()
-        cli_source = (zf.read('casstereo_core/cli.py').decode()
-                      if 'casstereo_core/cli.py' in names else None)
+        cli_source = (zf.read('casstereo_ros/cli.py').decode()
+                      if 'casstereo_ros/cli.py' in names else None)
     data = dist_info.replace('.dist-info', '.data') + '/data/'
 
     assert data + MARKER in names
@@ -208,12 +209,12 @@ def test_wheel_holds_ament_files_presets_and_console_script(wheel):
     eps.optionxform = str
     eps.read_string(entry_points)
     scripts = {k: v for k, v in eps['console_scripts'].items()}
-    name, target = (s.strip() for s in ENTRY_POINT.split('='))
-    assert scripts.get(name) == target, scripts
-    assert cli_source is not None, 'casstereo_core/cli.py missing from wheel'
+    for name, target in ENTRY_POINTS.items():
+        assert scripts.get(name) == target, scripts
+    assert cli_source is not None, 'casstereo_ros/cli.py missing from wheel'
     tree = ast.parse(cli_source)
     assert any(isinstance(n, ast.FunctionDef) and n.name == 'main'
-               for n in tree.body), 'casstereo_core.cli defines no main()'
+               for n in tree.body), 'casstereo_ros.cli defines no main()'
 
     version = ET.parse(REPO / 'package.xml').getroot().findtext('version')
     assert wheel.name.startswith(f'{PKG}-{version}-'), wheel.name

@@ -163,3 +163,30 @@ def test_interrupted_replay_leaves_a_valid_partial_bag(setup, tmp_path):
     topics = _read(out)
     assert report["partial"] is True and 0 < report["pairs_processed"] < 40
     assert len(topics["/disparity"]) == report["pairs_processed"]
+
+
+def test_live_round_trip_against_a_running_node(setup, tmp_path):
+    from ros_helpers import NodeProcess, domain_id, ros_env
+    root, _, _, _ = setup
+    write_bag(tmp_path / "in", 5)
+    env = ros_env(domain_id())
+    weights = root / "untrained.safetensors"
+    node = NodeProcess(env, tmp_path, {"weights": str(weights), "torch_threads": 1, "max_disparity": 48.0})
+    try:
+        node.wait_ready()
+        out = tmp_path / "out"
+        done = subprocess.run([sys.executable, "-m", "casstereo_ros.cli", "replay", str(tmp_path / "in"),
+                               "-o", str(out), "--live", "--rate", "0.5", "--clock"],
+                              env=dict(env, PYTHONPATH=str(ROOT)), capture_output=True, text=True, timeout=120)
+    finally:
+        node.stop()
+    assert done.returncode == 0, done.stderr[-800:] + node.output()[-800:]
+    topics = _read(out)
+    sent = {START + i * 100_000_000 for i in range(5)}
+    stamps = {t for t, _ in topics["/disparity"]}
+    assert len(stamps) >= 3 and stamps <= sent
+    assert {"/depth", "/confidence", "/diagnostics"} <= set(topics)
+    report = json.loads((out / "summary.json").read_text())
+    assert report["mode"] == "live" and report["frames_sent"] == 5
+    assert report["pairs_processed"] == len(topics["/disparity"])
+    assert report["accuracy"]["frames"] == len(stamps)

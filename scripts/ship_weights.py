@@ -1,0 +1,75 @@
+"""Evaluate a training run's weights and ship them as the package's default weights.
+
+    python scripts/ship_weights.py runs/light_cas [--synthetic 40] [--data out/real] [--out out/ship]
+
+Scores the run's model.safetensors and tuned SGBM on the held-out synthetic set (and any
+real-pair folders), then writes casstereo_core/weights/<preset>.safetensors with the run's
+provenance plus the evaluation table in its metadata, and the report under --out.
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import sys
+from pathlib import Path
+
+from casstereo_core import StereoEstimator
+from casstereo_core.evaluate import (NETWORK_NAME, SGBM_NAME, SYNTHETIC_HEIGHT, SYNTHETIC_MAX_DISPARITY,
+                                     SYNTHETIC_WIDTH, evaluate_pairs, synthetic_pairs)
+from casstereo_core.imageio import write_bytes_atomic
+from casstereo_core.realdata import iter_pairs
+from casstereo_core.sgbm import SGBM
+from casstereo_core.weights import read_weights, save_weights, shipped_weights
+
+METRICS = ("epe", "bad1", "bad2", "bad3", "d1", "density", "time_ms")
+
+
+def _rounded(metrics: dict[str, float]) -> dict[str, float]:
+    return {k: round(float(metrics[k]), 3) for k in METRICS if k in metrics}
+
+
+def evaluate(weights: Path, synthetic: int, data: list[Path], out: Path) -> dict[str, dict]:
+    """Evaluation name -> {method -> metrics} for the synthetic set and each data folder."""
+    estimator = StereoEstimator.from_pretrained(weights=weights)
+    methods = {NETWORK_NAME: estimator, SGBM_NAME: SGBM()}
+    sources = {f"heldout synthetic ({synthetic} pairs, {SYNTHETIC_WIDTH}x{SYNTHETIC_HEIGHT})":
+               synthetic_pairs(synthetic, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, SYNTHETIC_MAX_DISPARITY)}
+    for root in data:
+        sources[f"real: {root.name}"] = iter_pairs(root)
+    results, reports = {}, []
+    for index, (name, pairs) in enumerate(sources.items()):
+        report = evaluate_pairs(methods, pairs, out / f"panels-{index}")
+        results[name] = {m: _rounded(report.overall[m]) for m in report.methods}
+        reports.append(f"## {name}\n\n{report.summary_markdown()}")
+    write_bytes_atomic(out / "eval.md", ("# Shipped weights: evaluation\n\n" + "\n".join(reports)).encode())
+    return results
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run", type=Path)
+    parser.add_argument("--synthetic", type=int, default=40)
+    parser.add_argument("--data", type=Path, nargs="*", default=[])
+    parser.add_argument("--out", type=Path, default=Path("out/ship"))
+    args = parser.parse_args(argv)
+    weights = args.run / "model.safetensors"
+    try:
+        tensors, preset, metadata = read_weights(weights)
+        args.out.mkdir(parents=True, exist_ok=True)
+        results = evaluate(weights, args.synthetic, args.data, args.out)
+    except (ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    provenance = {k: v for k, v in metadata.items() if k not in ("format", "preset")}
+    provenance["evaluation"] = {"dense": True, "command": "python scripts/ship_weights.py " + " ".join(
+        itertools.chain([str(args.run), "--synthetic", str(args.synthetic)],
+                        *(["--data", str(d)] for d in args.data))), "results": results}
+    target = shipped_weights(preset.name)
+    save_weights(target, tensors, preset, provenance)
+    print((args.out / "eval.md").read_text())
+    print(f"shipped {target}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
