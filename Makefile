@@ -18,7 +18,7 @@ STAMP := $(VENV)/.casstereo-installed
 # Files whose change calls for a reinstall: the pins, the packaging, and
 # the data files that setup.py copies into $(VENV)/share and $(VENV)/lib.
 INSTALL_INPUTS := requirements.txt setup.py setup.cfg package.xml \
-	$(wildcard resource/* launchers/* config/*.yaml config/presets/*.yaml launch/*.py bags/*/*)
+	$(wildcard resource/* launchers/* config/*.yaml launch/*.py bags/*/*)
 
 # The pip-installed ROS 2 packages keep their ament index in the venv.
 export AMENT_PREFIX_PATH := $(VENV_ABS)

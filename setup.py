@@ -86,7 +86,6 @@ setup(
             [f'resource/{PACKAGE_NAME}']),
         (SHARE, ['package.xml']),
         (f'{SHARE}/config', sorted(glob('config/*.yaml'))),
-        (f'{SHARE}/config/presets', sorted(glob('config/presets/*.yaml'))),
         (f'{SHARE}/launch', sorted(glob('launch/*.py'))),
         *[(f'{SHARE}/{bag}', sorted(glob(f'{bag}/*'))) for bag in sorted(glob('bags/*'))],
     ],

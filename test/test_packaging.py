@@ -188,7 +188,7 @@ def test_wheel_holds_ament_files_presets_and_console_script(wheel):
 
     assert data + MARKER in names
     assert data + f'share/{PKG}/package.xml' in names
-    for rel in _globbed('config/*.yaml') + _globbed('config/presets/*.yaml'):
+    for rel in _globbed('config/*.yaml'):
         assert data + f'share/{PKG}/{rel}' in names, rel
     for rel in _globbed('launch/*.py'):
         assert data + f'share/{PKG}/{rel}' in names, rel
@@ -238,7 +238,7 @@ def test_colcon_install_layout(colcon_install):
     exe = prefix / 'lib' / PKG / 'casstereo'
     assert exe.is_file(), sorted(p.name for p in (prefix / 'lib').iterdir())
     assert os.access(exe, os.X_OK), f'{exe} is not executable'
-    for rel in _globbed('config/*.yaml') + _globbed('config/presets/*.yaml'):
+    for rel in _globbed('config/*.yaml'):
         assert (prefix / 'share' / PKG / rel).is_file(), rel
 
     site = next(prefix.glob('lib/python3*/site-packages'))
