@@ -5,6 +5,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .features import conv_bn
+
 
 def conv3d_bn(cin: int, cout: int, stride: int = 1, relu: bool = True) -> nn.Sequential:
     """3x3x3 convolution, batch norm and optionally ReLU."""
@@ -78,10 +80,10 @@ class Hourglass2D(nn.Module):
 
     def __init__(self, c: int) -> None:
         super().__init__()
-        self.down1 = nn.Sequential(conv_bn2d(c, 2 * c, 2), conv_bn2d(2 * c, 2 * c))
-        self.down2 = nn.Sequential(conv_bn2d(2 * c, 4 * c, 2), conv_bn2d(4 * c, 4 * c))
-        self.up2 = conv_bn2d(4 * c, 2 * c, relu=False)
-        self.up1 = conv_bn2d(2 * c, c, relu=False)
+        self.down1 = nn.Sequential(conv_bn(c, 2 * c, stride=2), conv_bn(2 * c, 2 * c))
+        self.down2 = nn.Sequential(conv_bn(2 * c, 4 * c, stride=2), conv_bn(4 * c, 4 * c))
+        self.up2 = conv_bn(4 * c, 2 * c, relu=False)
+        self.up1 = conv_bn(2 * c, c, relu=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x: B x c x H x W -> B x c x H x W."""
@@ -90,14 +92,6 @@ class Hourglass2D(nn.Module):
         size1, size0 = d1.shape[-2:], x.shape[-2:]
         u2 = F.relu(self.up2(F.interpolate(d2, size=size1, mode="bilinear", align_corners=False)) + d1)
         return F.relu(self.up1(F.interpolate(u2, size=size0, mode="bilinear", align_corners=False)) + x)
-
-
-def conv_bn2d(cin: int, cout: int, stride: int = 1, relu: bool = True) -> nn.Sequential:
-    """3x3 2D convolution, batch norm and optionally ReLU."""
-    layers: list[nn.Module] = [nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout)]
-    if relu:
-        layers.append(nn.ReLU(inplace=True))
-    return nn.Sequential(*layers)
 
 
 class CostAggregation2D(nn.Module):
@@ -110,7 +104,7 @@ class CostAggregation2D(nn.Module):
     def __init__(self, in_channels: int, volume_planes: int, context_channels: int, channels: int,
                  hourglasses: int, planes: int) -> None:
         super().__init__()
-        self.entry = conv_bn2d(in_channels * volume_planes + context_channels, channels)
+        self.entry = conv_bn(in_channels * volume_planes + context_channels, channels)
         self.hourglasses = nn.ModuleList(Hourglass2D(channels) for _ in range(hourglasses))
         self.heads = nn.ModuleList(nn.Conv2d(channels, planes, 3, 1, 1) for _ in range(max(hourglasses, 1)))
 
