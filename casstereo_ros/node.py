@@ -32,13 +32,9 @@ from casstereo_core import StereoEstimator
 
 from .diagnostics import StereoDiagnostics
 from .params import NODE_NAME, ParamError, StereoParams, defaults, descriptor, names
-from .pipeline import (INPUT_ERROR_KINDS, OUTPUT_TYPES, WARNING_KINDS, InputError, StereoPipeline,
-                       load_estimator, set_torch_threads)
-from .sync import SyncStats, TimeSynchronizer
+from .pipeline import (IMAGE_STREAMS, INPUT_ERROR_KINDS, OUTPUT_TYPES, STREAMS, WARNING_KINDS, InputError,
+                       StereoPipeline, load_estimator, make_synchronizer, set_torch_threads)
 
-# Synchroniser streams: the node's (relative) input names, left image first (the pivot).
-STREAMS = ("left/image_rect", "right/image_rect", "left/camera_info", "right/camera_info")
-IMAGE_STREAMS = STREAMS[:2]
 LOG_THROTTLE_S = 5.0     # one log line per problem kind per this period
 MISSING_INFO_S = 2.0     # images for this long without their camera_info: missing_camera_info
 WORKER_JOIN_S = 1.5      # at shutdown, wait this long for a frame in flight
@@ -129,7 +125,7 @@ class StereoNode(Node):
         except ValueError as exc:
             raise StartupError(str(exc)) from None
         self._pending: StereoPipeline | None = None
-        self._sync = self._make_sync(params, None)
+        self._sync = make_synchronizer(params)
         self._slot = LatestSlot()
         self._log = ThrottledLog(self)
         self._diag = StereoDiagnostics(STREAMS, IMAGE_STREAMS, INPUT_ERROR_KINDS, WARNING_KINDS)
@@ -181,12 +177,6 @@ class StereoNode(Node):
                 self._topics[stream] = topic
                 self.create_subscription(kind, topic, partial(self._on_message, stream),
                                          qos_profile_sensor_data, qos_overriding_options=overrides)
-
-    @staticmethod
-    def _make_sync(params: StereoParams, stats: SyncStats | None) -> TimeSynchronizer:
-        return TimeSynchronizer(STREAMS, queue_size=params.queue_size, approximate=params.approximate_sync,
-                                tolerance_ns=round(params.approximate_sync_tolerance_seconds * 1e9),
-                                stats=stats)
 
     def _describe(self, estimator: StereoEstimator) -> str:
         return (f"preset {estimator.preset.name} from {estimator.source}, {estimator.device}, "
@@ -295,7 +285,7 @@ class StereoNode(Node):
         (pipeline, self._pending), previous = (self._pending, None), self._pipeline
         self._pipeline = pipeline
         if previous.params.sync_changed(pipeline.params):
-            self._sync = self._make_sync(pipeline.params, self._sync.stats)
+            self._sync = make_synchronizer(pipeline.params, self._sync.stats)
         summary = ", ".join(f"{p.name}={p.value!r}" for p in changed if p.name in names())
         reloaded = (f"; model: {self._describe(pipeline.estimator)}"
                     if pipeline.estimator is not previous.estimator else "")

@@ -29,10 +29,15 @@ from .conversions import (DecodedImage, InputError, StereoGeometry, array_to_ima
                           depth_from_disparity, depth_image, disparity_message, point_cloud,
                           stereo_geometry)
 from .params import StereoParams
+from .sync import SyncStats, TimeSynchronizer
 
-__all__ = ["FrameResult", "FrameWarning", "InputError", "INPUT_ERROR_KINDS", "OUTPUT_TYPES",
-           "StereoPipeline", "WARNING_KINDS", "enabled_outputs", "load_estimator", "set_torch_threads"]
+__all__ = ["FrameResult", "FrameWarning", "IMAGE_STREAMS", "InputError", "INPUT_ERROR_KINDS", "OUTPUT_TYPES",
+           "STREAMS", "StereoPipeline", "WARNING_KINDS", "enabled_outputs", "load_estimator",
+           "make_synchronizer", "set_torch_threads"]
 
+# Input streams: the node's (relative) input names, left image first (the sync pivot).
+STREAMS = ("left/image_rect", "right/image_rect", "left/camera_info", "right/camera_info")
+IMAGE_STREAMS = STREAMS[:2]
 # Output topic (relative to the node's namespace) -> message type, in publishing order.
 OUTPUT_TYPES: dict[str, type] = {
     "disparity": DisparityImage,
@@ -70,6 +75,12 @@ class FrameResult:
     header: Header
     timings_ms: dict[str, float] = field(default_factory=dict)
     warnings: list[FrameWarning] = field(default_factory=list)
+
+
+def make_synchronizer(params: StereoParams, stats: SyncStats | None = None) -> TimeSynchronizer:
+    """The input synchroniser the params ask for (``stats``: counters to continue)."""
+    return TimeSynchronizer(STREAMS, queue_size=params.queue_size, approximate=params.approximate_sync,
+                            tolerance_ns=round(params.approximate_sync_tolerance_seconds * 1e9), stats=stats)
 
 
 def enabled_outputs(params: StereoParams) -> dict[str, type]:

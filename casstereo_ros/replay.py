@@ -31,12 +31,10 @@ from .bag_output import BagOutput, ros_type_name, summary_json
 from .conversions import InputError, image_to_array, stereo_geometry
 from .diagnostics import StereoDiagnostics
 from .params import ParamError, StereoParams, load_yaml
-from .pipeline import (INPUT_ERROR_KINDS, OUTPUT_TYPES, WARNING_KINDS, StereoPipeline, enabled_outputs,
-                       load_estimator, set_torch_threads)
+from .pipeline import (IMAGE_STREAMS, INPUT_ERROR_KINDS, OUTPUT_TYPES, STREAMS, WARNING_KINDS, StereoPipeline,
+                       enabled_outputs, load_estimator, make_synchronizer, set_torch_threads)
 from .replay_panel import PanelCollector
-from .sync import TimeSynchronizer
 
-STREAMS = ("left/image_rect", "right/image_rect", "left/camera_info", "right/camera_info")
 DIAGNOSTICS_TOPIC = "/diagnostics"
 DIAGNOSTICS_PERIOD_NS = 1_000_000_000
 PENDING_GT_FRAMES = 64
@@ -65,11 +63,6 @@ def resolve_topics(namespace: str, compressed: bool, gt_topic: str) -> ReplayTop
         inputs[f"{side}/camera_info"] = posixpath.join(posixpath.dirname(image), "camera_info")
     gt = gt_topic if gt_topic.startswith("/") else f"{ns}/{gt_topic}"
     return ReplayTopics(inputs, gt, {t: f"{ns}/{t}" for t in OUTPUT_TYPES})
-
-
-def make_synchronizer(params: StereoParams, streams: tuple[str, ...]) -> TimeSynchronizer:
-    return TimeSynchronizer(streams, queue_size=params.queue_size, approximate=params.approximate_sync,
-                            tolerance_ns=round(params.approximate_sync_tolerance_seconds * 1e9))
 
 
 def _stamp_ns(msg: Any) -> int:
@@ -184,8 +177,8 @@ class OfflineReplay:
         self.connections, self.gt_connection, self.output = connections, gt_connection, output
         self.copy_inputs = copy_inputs
         self.panel = panel
-        self.sync = make_synchronizer(params, STREAMS)
-        self.diag = StereoDiagnostics(STREAMS, STREAMS[:2], INPUT_ERROR_KINDS, WARNING_KINDS)
+        self.sync = make_synchronizer(params)
+        self.diag = StereoDiagnostics(STREAMS, IMAGE_STREAMS, INPUT_ERROR_KINDS, WARNING_KINDS)
         self.metrics = FrameMetrics()
         self.read = {s: 0 for s in STREAMS}
         self.processed = 0
