@@ -86,13 +86,16 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("weights")
     info.set_defaults(func=cmd_info)
 
-    from . import evaluate, train
+    from . import bench, evaluate, train
     ev = sub.add_parser("eval", help="accuracy against ground truth, beside tuned SGBM")
     evaluate.add_arguments(ev)
     ev.set_defaults(func=evaluate.run)
     tr = sub.add_parser("train", help="train a preset on procedural stereo scenes")
     train.add_arguments(tr)
     tr.set_defaults(func=train.run)
+    be = sub.add_parser("bench", help="peak memory and latency of presets and SGBM against resolution")
+    bench.add_arguments(be)
+    be.set_defaults(func=bench.run)
     return parser
 
 
