@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import math
 import os
 import platform
@@ -24,7 +25,7 @@ from .cascade import CascadeStereo, build_model
 from .loss import cascade_loss, valid_mask
 from .presets import Preset, load_preset, preset_from_json
 from .progress import progress
-from .weights import save_weights
+from .weights import load_into, read_weights, save_weights
 
 CHECKPOINT = "checkpoint.pt"
 VAL_SIZE = (256, 512)
@@ -78,6 +79,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", default="light_cas")
     parser.add_argument("--out", default=None, help="run folder (default runs/PRESET)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
+    parser.add_argument("--init", type=Path, default=None,
+                        help="start a new run from these weights (another recipe, e.g. a GPU run's)")
     parser.add_argument("--minutes", type=float, default=None, help="stop after this wall-clock budget")
     parser.add_argument("--steps", type=int, default=200_000, help="length of the LR schedule")
     parser.add_argument("--stop-after", type=int, default=None, help="stop after this many steps in this run")
@@ -129,6 +132,18 @@ def load_checkpoint(path: Path, recipe: Recipe) -> dict:
             raise CheckpointError(f"cannot resume: {path} has {key}={saved.get(key)!r}, "
                                   f"this run asks for {value!r}")
     return state
+
+
+def init_from(model: CascadeStereo, path: Path, preset: Preset) -> list[dict]:
+    """Load weights into a new run's model; returns the training history they carry
+    (earlier runs first, that file's own run last)."""
+    tensors, saved, metadata = read_weights(path)
+    if saved != preset:
+        raise CheckpointError(f"--init {path} holds preset {saved.name!r} that differs from the run's {preset.name!r}")
+    load_into(model, tensors, str(path))
+    run: dict = {"weights": str(path), "hardware": metadata.get("hardware", "unknown"), "train_minutes": 0.0}
+    run.update({key: json.loads(metadata[key]) for key in ("recipe", "steps", "train_minutes") if key in metadata})
+    return [*json.loads(metadata.get("history", "[]")), run]
 
 
 def save_checkpoint(path: Path, state: dict) -> None:
@@ -183,12 +198,16 @@ def run(args: argparse.Namespace) -> int:
     ckpt_path = out / CHECKPOINT
     if not args.resume and ckpt_path.exists():
         raise CheckpointError(f"{ckpt_path} exists: pass --resume to continue it, or choose another --out")
+    if args.resume and args.init:
+        raise ValueError("--init starts a new run from weights and --resume continues one: pass one of them")
 
     torch.manual_seed(args.seed)
     model = build_model(preset).to(device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, recipe.schedule)
-    step, minutes_before = 0, 0.0
+    step, minutes_before, history = 0, 0.0, []
+    if args.init:
+        history = init_from(model, args.init, preset)
     if args.resume:
         state = load_checkpoint(ckpt_path, recipe)
         if preset_from_json(state["preset"], str(ckpt_path)) != preset:
@@ -197,6 +216,7 @@ def run(args: argparse.Namespace) -> int:
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         step, minutes_before = int(state["step"]), float(state["minutes"])
+        history = json.loads(state.get("history", "[]"))
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
     model.train()
 
@@ -221,7 +241,7 @@ def run(args: argparse.Namespace) -> int:
             return
         minutes = minutes_before + (time.monotonic() - started) / 60.0
         save_checkpoint(ckpt_path, {"recipe": vars(recipe), "preset": preset.to_json(), "step": step,
-                                    "minutes": minutes, "model": model.state_dict(),
+                                    "minutes": minutes, "history": json.dumps(history), "model": model.state_dict(),
                                     "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict()})
         row = {"step": step, "samples": step * recipe.batch, "minutes": f"{minutes:.2f}",
                "lr": f"{scheduler.get_last_lr()[0]:.3e}", "loss": f"{avg['loss']:.4f}",
@@ -231,6 +251,9 @@ def run(args: argparse.Namespace) -> int:
                                  "data": "casstereo_core.data procedural scenes"},
                       "steps": step, "samples": step * recipe.batch, "train_minutes": round(minutes, 1),
                       "hardware": hardware(device)}
+        if history:
+            provenance["history"] = history
+            provenance["total_train_minutes"] = round(minutes + sum(h["train_minutes"] for h in history), 1)
         if val and val_pairs:
             val_epe, val_bad2 = validate(model, val_pairs, device)
             row.update(val_epe=f"{val_epe:.3f}", val_bad2=f"{val_bad2:.2f}")

@@ -1,4 +1,5 @@
 """`casstereo train`: real short runs, exact resume, checkpoint errors, interruption."""
+import json
 import os
 import signal
 import subprocess
@@ -67,3 +68,19 @@ def test_interrupt_saves_a_checkpoint(tmp_path):
     assert "interrupted at step" in out
     state = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
     assert state["step"] > 0 and (tmp_path / "log.csv").exists()
+
+
+def test_init_starts_a_new_run_from_weights_and_keeps_history(tmp_path, capsys):
+    assert _train(tmp_path / "a", "--stop-after", "2") == 0
+    first = tmp_path / "a" / "model.safetensors"
+    assert _train(tmp_path / "b", "--init", str(first), "--stop-after", "0", "--lr", "0.0005") == 0
+    a, b = load_file(str(first)), load_file(str(tmp_path / "b" / "model.safetensors"))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    from casstereo_core.weights import read_weights
+    _, _, meta = read_weights(tmp_path / "b" / "model.safetensors")
+    history = json.loads(meta["history"])
+    assert len(history) == 1 and history[0]["steps"] == 2 and history[0]["recipe"]["lr"] == 0.001
+    assert _train(tmp_path / "c", "--init", str(first), "--resume") == 2
+    assert "pass one of them" in capsys.readouterr().err
+    assert _train(tmp_path / "d", "--init", str(first), "--preset", "gwcnet") == 2
+    assert "differs from the run's 'gwcnet'" in capsys.readouterr().err
