@@ -16,7 +16,7 @@ from .regression import confidence, soft_argmin
 from .regularization import CostAggregation2D, CostRegularization
 from .timing import untimed
 from .upsampling import ConvexUpsampler
-from .volumes import concatenation, groupwise_correlation
+from .volumes import concatenation, groupwise_correlation, normalize_groups
 from .warping import warp_right
 
 Timer = Callable[[str], AbstractContextManager]
@@ -56,7 +56,7 @@ class CascadeStage(nn.Module):
         if spec.aggregation == "2d":
             self.regularization: nn.Module = CostAggregation2D(
                 spec.volume_channels, spec.volume_planes, spec.channels, spec.regularization_channels,
-                spec.hourglasses, spec.planes)
+                spec.hourglasses, spec.planes, spec.groups)
         else:
             self.regularization = CostRegularization(spec.volume_channels, spec.regularization_channels,
                                                      spec.hourglasses)
@@ -67,6 +67,9 @@ class CascadeStage(nn.Module):
         """Features per view (B x C x h x w, concat B x Cc x h x w) and volume planes
         B x Dv x h x w in this stage's pixels -> volume B x (G + 2Cc) x Dv x h x w."""
         spec = self.spec
+        if spec.correlation == "cosine":
+            left = (normalize_groups(left[0], spec.groups), left[1])
+            right = (normalize_groups(right[0], spec.groups), right[1])
         sources = ([right[0]] if spec.groups else []) + ([right[1]] if spec.concat else [])
         warped, valid = warp_right(torch.cat(sources, dim=1) if len(sources) > 1 else sources[0], planes)
         parts = []

@@ -10,7 +10,7 @@ from typing import Any
 import yaml
 
 BACKBONES = ("gwcnet", "psmnet", "light")
-AGGREGATIONS = ("3d", "2d")
+CHOICES = {"aggregation": ("3d", "2d"), "correlation": ("dot", "cosine")}
 BACKBONE_STRIDES = {"gwcnet": (2, 4), "psmnet": (2, 4), "light": (2, 4, 8)}
 
 
@@ -32,6 +32,9 @@ class StageSpec:
     spread: widen the window by the local 3x3 disparity spread (refining stages only).
     aggregation: "3d" (hourglasses of 3D convolutions, the paper's) or "2d" (planes as
       channels of 2D hourglasses beside the left features; much cheaper on CPUs).
+    correlation: "dot" (GwcNet's mean of products per group) or "cosine" (the same of
+      per-group L2-normalised features: informative from the first step, so training
+      leaves the predict-the-mean plateau sooner).
     """
 
     stride: int
@@ -45,6 +48,7 @@ class StageSpec:
     hourglasses: int
     spread: bool = False
     aggregation: str = "3d"
+    correlation: str = "dot"
 
     @property
     def upsample_planes(self) -> int:
@@ -88,8 +92,9 @@ _TOP_KEYS = {"name", "description", "backbone", "max_disparity", "stages", "loss
 
 def _check_number(where: str, value: Any, kind: str) -> float | int | bool | str:
     if kind == "str":
-        if value not in AGGREGATIONS:
-            raise PresetError(f"{where}: expected one of {', '.join(AGGREGATIONS)}, got {value!r}")
+        choices = CHOICES[where.rsplit(".", 1)[-1]]
+        if value not in choices:
+            raise PresetError(f"{where}: expected one of {', '.join(choices)}, got {value!r}")
         return value
     if kind == "bool":
         if not isinstance(value, bool):
@@ -133,6 +138,8 @@ def _parse_stage(source: str, k: int, raw: Any) -> StageSpec:
         raise PresetError(f"{where}.groups: {stage.channels} channels do not split into {stage.groups} groups")
     if stage.volume_channels == 0:
         raise PresetError(f"{where}: groups and concat are both 0, the stage has no cost volume")
+    if stage.correlation == "cosine" and not stage.groups:
+        raise PresetError(f"{where}.correlation: cosine needs group-wise correlation (groups > 0)")
     if k == 0 and stage.spread:
         raise PresetError(f"{where}.spread: the first stage spans the whole range and has no spread")
     return stage

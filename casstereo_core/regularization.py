@@ -8,6 +8,9 @@ from torch import nn
 from .features import conv_bn
 
 
+PRIOR_GAIN = 10.0  # initial gain of the 2D aggregation's matching prior (cosine correlation in [-1, 1])
+
+
 def conv3d_bn(cin: int, cout: int, stride: int = 1, relu: bool = True) -> nn.Sequential:
     """3x3x3 convolution, batch norm and optionally ReLU."""
     layers: list[nn.Module] = [nn.Conv3d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm3d(cout)]
@@ -98,15 +101,19 @@ class CostAggregation2D(nn.Module):
     """Regularisation in 2D: the volume's planes become channels, beside the left features.
 
     Far cheaper than 3D convolutions on CPUs; the head scores all ``planes`` hypotheses
-    directly, so no interpolation along D is needed.
+    directly. A 2D convolution is not shift-equivariant along D, so each head's scores are
+    a residual on a matching prior: the group-mean correlation (the volume's first
+    ``groups`` channels) interpolated to the planes, times a learned gain.
     """
 
     def __init__(self, in_channels: int, volume_planes: int, context_channels: int, channels: int,
-                 hourglasses: int, planes: int) -> None:
+                 hourglasses: int, planes: int, groups: int) -> None:
         super().__init__()
+        self.planes, self.groups = planes, groups
         self.entry = conv_bn(in_channels * volume_planes + context_channels, channels)
         self.hourglasses = nn.ModuleList(Hourglass2D(channels) for _ in range(hourglasses))
         self.heads = nn.ModuleList(nn.Conv2d(channels, planes, 3, 1, 1) for _ in range(max(hourglasses, 1)))
+        self.prior_gain = nn.Parameter(torch.tensor(PRIOR_GAIN)) if groups else None
 
     def forward(self, volume: torch.Tensor, context: torch.Tensor, all_heads: bool = False) -> list[torch.Tensor]:
         """volume: B x C x Dv x H x W; context: B x Cc x H x W. Returns scores B x D x H x W."""
@@ -118,6 +125,12 @@ class CostAggregation2D(nn.Module):
             features.append(x)
         if not features:
             features = [x]
-        if not all_heads:
-            return [self.heads[-1](features[-1])]
-        return [head(f) for head, f in zip(self.heads, features)]
+        heads = list(zip(self.heads, features)) if all_heads else [(self.heads[-1], features[-1])]
+        scores = [head(f) for head, f in heads]
+        if self.prior_gain is None:
+            return scores
+        prior = volume[:, :self.groups].mean(dim=1)
+        if d != self.planes:
+            prior = F.interpolate(prior.unsqueeze(1), size=(self.planes, h, w), mode="trilinear",
+                                  align_corners=False).squeeze(1)
+        return [s + self.prior_gain * prior for s in scores]

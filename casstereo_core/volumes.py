@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 
 
 def groupwise_correlation(left: torch.Tensor, warped: torch.Tensor, groups: int) -> torch.Tensor:
@@ -15,6 +16,13 @@ def groupwise_correlation(left: torch.Tensor, warped: torch.Tensor, groups: int)
         raise ValueError(f"groupwise_correlation: {c} channels do not split into {groups} groups")
     product = left.unsqueeze(2) * warped
     return product.view(b, groups, c // groups, d, h, w).mean(dim=2)
+
+
+def normalize_groups(features: torch.Tensor, groups: int) -> torch.Tensor:
+    """L2-normalise each channel group, so group-wise correlation becomes cosine similarity.
+    B x C x H x W -> B x C x H x W."""
+    b, c, h, w = features.shape
+    return F.normalize(features.view(b, groups, c // groups, h, w), dim=2).view(b, c, h, w)
 
 
 def concatenation(left: torch.Tensor, warped: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:

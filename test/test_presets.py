@@ -42,6 +42,9 @@ def test_unknown_preset_lists_choices():
     (lambda p: p.update(loss_weights=[1, 2]), r"loss_weights: expected one weight per stage"),
     (lambda p: p.update(max_disparity=100), r"planes x interval = 192 must equal max_disparity 100"),
     (lambda p: p.update(extra=1), r"unknown key 'extra'"),
+    (lambda p: p["stages"][0].update(correlation="l1"), r"stages\[0\]\.correlation: expected one of dot, cosine"),
+    (lambda p: p["stages"][0].update(groups=0, concat=4, correlation="cosine"), r"cosine needs group-wise"),
+    (lambda p: p["stages"][0].update(aggregation="1d"), r"stages\[0\]\.aggregation: expected one of 3d, 2d"),
 ])
 def test_validation_names_the_key(edit, message):
     raw = copy.deepcopy(BASE)

@@ -49,3 +49,30 @@ def test_convex_upsampling_is_a_convex_combination():
     assert fine.min() >= coarse.min() - 1e-4 and fine.max() <= coarse.max() + 1e-4
     const = up(torch.full((1, 1, 5, 7), 12.5), torch.randn(1, 6, 5, 7))
     assert torch.allclose(const, torch.full_like(const, 12.5), atol=1e-4)
+
+
+def test_cosine_groups_are_unit_vectors_and_correlate_to_one_with_themselves():
+    from casstereo_core.volumes import normalize_groups
+    g = torch.Generator().manual_seed(1)
+    feats = torch.rand(2, 8, 3, 5, generator=g) * 7
+    unit = normalize_groups(feats, 4)
+    norms = unit.view(2, 4, 2, 3, 5).norm(dim=2)
+    assert torch.allclose(norms, torch.ones_like(norms), atol=1e-6)
+    self_corr = groupwise_correlation(unit, unit.unsqueeze(2), 4)
+    assert torch.allclose(self_corr * 2, torch.ones_like(self_corr), atol=1e-6)
+
+
+def test_2d_aggregation_scores_start_from_the_matching_prior():
+    from casstereo_core.regularization import PRIOR_GAIN, CostAggregation2D
+    torch.manual_seed(0)
+    agg = CostAggregation2D(in_channels=2, volume_planes=4, context_channels=3, channels=8,
+                            hourglasses=1, planes=8, groups=2).eval()
+    for head in agg.heads:
+        torch.nn.init.zeros_(head.weight)
+        torch.nn.init.zeros_(head.bias)
+    volume = torch.zeros(1, 2, 4, 8, 8)
+    volume[:, :, 2] = 1.0
+    scores = agg(volume, torch.zeros(1, 3, 8, 8))[0]
+    assert scores.shape == (1, 8, 8, 8)
+    assert scores.argmax(dim=1).unique().tolist() in ([4], [5])
+    assert scores.max() <= PRIOR_GAIN + 1e-5
