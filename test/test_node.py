@@ -399,22 +399,29 @@ def test_bad_weights_or_parameters_fail_at_start_with_one_line(domain, tmp_path,
                     reason="no shipped weights yet: casstereo_core/weights/light_cas.safetensors "
                            "appears once the model is trained")
 def test_accuracy_with_the_shipped_weights(domain, tmp_path):
+    """The node's disparity, brought back to the truth's pixel grid, scores against the ground
+    truth as the shipped model itself does on the same frames: geometry, offset and
+    conversions lose nothing. (How good the model is, is the evaluation's business: the
+    figures are in the weights' metadata and the README.)"""
     other = domain % 100 + 1
     rig = Rig(other)
     process = NodeProcess(ros_env(other), tmp_path, {"device": "cpu", "torch_threads": 1})
+    estimator = StereoEstimator.from_pretrained()
     try:
         process.wait_ready()
         rig.wait_connected()
-        errors = []
+        node_errors, model_errors = [], []
         for k in range(3):
             sample = render_pair(HELDOUT_SEED_BASE + k, *LARGE, max_disparity=48.0, augment=False)
             _, disparity = send(rig, good(sample, cx_offset=OFFSET))
             predicted = image_to_array(disparity.image) + OFFSET  # back to the pixel grid of the truth
+            direct = estimator.predict(sample.left, sample.right).disparity
             truth = sample.disparity
-            valid = np.isfinite(truth) & (truth > 0) & (truth < 48.0)
-            errors.append(np.abs(np.nan_to_num(predicted, nan=0.0) - truth)[valid])
-        errors = np.concatenate(errors)
-        assert errors.mean() < 3.0 and (errors > 3.0).mean() < 0.2, (errors.mean(), (errors > 3.0).mean())
+            valid = np.isfinite(truth) & (truth > 0)
+            node_errors.append(np.abs(np.nan_to_num(predicted, nan=0.0) - truth)[valid])
+            model_errors.append(np.abs(direct - truth)[valid])
+        node_epe, model_epe = np.concatenate(node_errors).mean(), np.concatenate(model_errors).mean()
+        assert abs(node_epe - model_epe) < 0.01, (node_epe, model_epe)
     finally:
         process.stop()
         rig.close()
