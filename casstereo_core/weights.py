@@ -42,6 +42,7 @@ def save_weights(path: str | Path, state: dict[str, torch.Tensor], preset: Prese
     os.close(fd)
     try:
         save_file(tensors, tmp, metadata=metadata)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         os.unlink(tmp)
