@@ -50,6 +50,7 @@ class Recipe:
     warmup_steps: int
     clip: float
     base_seed: int
+    augment: bool
 
     def schedule(self, step: int) -> float:
         """LR factor: linear warm-up, then cosine decay to 5 % at total_steps."""
@@ -91,6 +92,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--warmup", type=int, default=500)
     parser.add_argument("--clip", type=float, default=1.0)
     parser.add_argument("--seed", type=int, default=0, help="first sample's seed")
+    parser.add_argument("--augment", action=argparse.BooleanOptionalAction, default=True,
+                        help="camera effects and training augmentations (--no-augment: clean views, "
+                             "a first curriculum phase)")
     parser.add_argument("--device", default="auto")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     parser.add_argument("--workers", type=int, default=1, help="data loader processes")
@@ -194,7 +198,7 @@ def run(args: argparse.Namespace) -> int:
     preset: Preset = load_preset(args.preset)
     out = Path(args.out or f"runs/{preset.name}")
     recipe = Recipe(preset.name, args.batch * world, height, width, args.lr, args.weight_decay,
-                    args.steps, args.warmup, args.clip, args.seed)
+                    args.steps, args.warmup, args.clip, args.seed, args.augment)
     ckpt_path = out / CHECKPOINT
     if not args.resume and ckpt_path.exists():
         raise CheckpointError(f"{ckpt_path} exists: pass --resume to continue it, or choose another --out")
@@ -220,7 +224,8 @@ def run(args: argparse.Namespace) -> int:
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
     model.train()
 
-    dataset = ProceduralStereoDataset(10 ** 9, height, width, preset.max_disparity, base_seed=args.seed)
+    dataset = ProceduralStereoDataset(10 ** 9, height, width, preset.max_disparity, base_seed=args.seed,
+                                      augment=args.augment)
     remaining = max(0, args.steps - step)
     loader = DataLoader(dataset, batch_size=args.batch,
                         sampler=SeedRange(step * recipe.batch, remaining, args.batch, rank, world),
