@@ -273,7 +273,8 @@ def run(args: argparse.Namespace) -> int:
     first_step = step
     avg = {"loss": 0.0, "epe": 0.0, "bad2": 0.0}
     interrupted = False
-    previous_handler = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    previous_handlers = {sig: signal.signal(sig, signal.default_int_handler)
+                         for sig in (signal.SIGINT, signal.SIGTERM)}  # also when started in the background
     bar = progress(total=args.steps, desc=f"train {preset.name}", unit="step", disable=rank != 0)
     bar.update(step)
     try:
@@ -310,7 +311,8 @@ def run(args: argparse.Namespace) -> int:
         interrupted = True
     finally:
         bar.close()
-        signal.signal(signal.SIGTERM, previous_handler)
+        for sig, handler in previous_handlers.items():
+            signal.signal(sig, handler)
     checkpoint(val=not interrupted)
     log_file.close()
     if world > 1:
