@@ -141,7 +141,9 @@ def live_replay(args: argparse.Namespace, params: StereoParams, reader: Any, top
         output.discard()
         raise
     finally:
-        executor.shutdown()
+        executor.shutdown(timeout_sec=2.0)
+        if spinner.is_alive():
+            spinner.join(timeout=5.0)  # a spinning thread left at exit aborts the process
         node.destroy_node()
         rclpy.try_shutdown()
     print(format_summary(summary))

@@ -145,23 +145,26 @@ def test_bad_input_bags(setup, capsys, kind, tmp_path):
 
 def test_interrupted_replay_leaves_a_valid_partial_bag(setup, tmp_path):
     root, _, params, _ = setup
-    write_bag(tmp_path / "long", 40)
+    frames = 200
+    write_bag(tmp_path / "long", frames)
     out = tmp_path / "out"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen([sys.executable, "-m", "casstereo_ros.cli", "replay", str(tmp_path / "long"),
                              "-o", str(out), "--params", str(params)], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 60
-    while time.time() < deadline and not any(p.name.startswith(".out.partial") for p in tmp_path.iterdir()):
-        time.sleep(0.2)
-    time.sleep(4)
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:  # until some frames reached the file
+        partial = list(tmp_path.glob(".out.partial-*/out/*.mcap"))
+        if partial and partial[0].stat().st_size > 2_000_000:
+            break
+        time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr[-400:]
     assert "partial bag" in stdout
     report = json.loads((out / "summary.json").read_text())
     topics = _read(out)
-    assert report["partial"] is True and 0 < report["pairs_processed"] < 40
+    assert report["partial"] is True and 0 < report["pairs_processed"] < frames
     assert len(topics["/disparity"]) == report["pairs_processed"]
 
 
