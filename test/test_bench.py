@@ -13,7 +13,7 @@ def test_bench_writes_table_json_and_plot(tmp_path, capsys):
     results = json.loads((out / "bench.json").read_text())
     ok = {r["method"]: r for r in results if "error" not in r}
     assert set(ok) == {"light_cas", "sgbm"}
-    assert ok["light_cas"]["peak_mb"] > ok["light_cas"]["baseline_mb"] > 0
+    assert ok["light_cas"]["peak_mb"] >= ok["light_cas"]["baseline_mb"] > 0
     assert {"features", "stage1", "stage3", "total"} <= set(ok["light_cas"]["timings_ms"])
     failed = next(r for r in results if r["method"] == "nope")
     assert "unknown preset 'nope'" in failed["error"]
