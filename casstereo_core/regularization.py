@@ -43,6 +43,18 @@ class Hourglass(nn.Module):
         return F.relu(self.up1(_resize(u2, x)) + self.skip0(x), inplace=True)
 
 
+def scored_heads(x: torch.Tensor, hourglasses: nn.ModuleList, heads: nn.ModuleList,
+                 all_heads: bool) -> list[torch.Tensor]:
+    """Run the stacked hourglasses; score each one's output with its head (only the last
+    unless ``all_heads``), or ``x`` itself with the single head when there are none."""
+    outputs = []
+    for hourglass in hourglasses:
+        x = hourglass(x)
+        outputs.append(x)
+    pairs = list(zip(heads, outputs or [x]))
+    return [head(f) for head, f in (pairs if all_heads else pairs[-1:])]
+
+
 def _resize(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     return F.interpolate(x, size=like.shape[-3:], mode="trilinear", align_corners=False)
 
@@ -67,15 +79,7 @@ class CostRegularization(nn.Module):
         """volume: B x Cin x D x H x W. Returns scores B x D x H x W, last head last."""
         x = self.entry(volume)
         x = F.relu(self.residual(x) + x, inplace=True)
-        features = []
-        for hourglass in self.hourglasses:
-            x = hourglass(x)
-            features.append(x)
-        if not features:
-            features = [x]
-        if not all_heads:
-            return [self.heads[-1](features[-1]).squeeze(1)]
-        return [head(f).squeeze(1) for head, f in zip(self.heads, features)]
+        return [score.squeeze(1) for score in scored_heads(x, self.hourglasses, self.heads, all_heads)]
 
 
 class Hourglass2D(nn.Module):
@@ -119,14 +123,7 @@ class CostAggregation2D(nn.Module):
         """volume: B x C x Dv x H x W; context: B x Cc x H x W. Returns scores B x D x H x W."""
         b, c, d, h, w = volume.shape
         x = self.entry(torch.cat([volume.reshape(b, c * d, h, w), context], dim=1))
-        features = []
-        for hourglass in self.hourglasses:
-            x = hourglass(x)
-            features.append(x)
-        if not features:
-            features = [x]
-        heads = list(zip(self.heads, features)) if all_heads else [(self.heads[-1], features[-1])]
-        scores = [head(f) for head, f in heads]
+        scores = scored_heads(x, self.hourglasses, self.heads, all_heads)
         if self.prior_gain is None:
             return scores
         prior = volume[:, :self.groups].mean(dim=1)
