@@ -38,6 +38,11 @@
        skip-keys for these two to rosdep install (see README.md). -->
   <exec_depend>python3-safetensors-pip</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
+  <!-- The onnxruntime / openvino backends and `casstereo export`; the torch backend needs
+       none of them. Not in rosdistro either: pip, or skip-keys (README.md). -->
+  <exec_depend>python3-onnx-pip</exec_depend>
+  <exec_depend>python3-onnxruntime-pip</exec_depend>
+  <exec_depend>python3-openvino-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

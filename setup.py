@@ -90,7 +90,7 @@ setup(
         *[(f'{SHARE}/{bag}', sorted(glob(f'{bag}/*'))) for bag in sorted(glob('bags/*'))],
     ],
     install_requires=INSTALL_REQUIRES,
-    extras_require={'test': ['pytest']},
+    extras_require={'test': ['pytest'], 'onnx': ['onnx', 'onnxruntime', 'openvino']},
     zip_safe=False,
     cmdclass={'install_data': InstallDataWithLaunchers},
     entry_points={

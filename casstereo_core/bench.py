@@ -2,8 +2,12 @@
 
 Each (method, size) runs in a fresh subprocess, so CPU peak RSS is that configuration's
 own; CUDA reports max allocated memory. Latency: warm-up runs, then the median and p95 of
-repeated runs, per stage. Writes bench.md, bench.json and bench.png (memory and time
-against resolution) and prints the table with the cascade / single-volume ratios.
+repeated runs of ``predict`` (pre-processing, network, post-processing), per section.
+A method is ``sgbm`` or ``PRESET[:VARIANT]``, VARIANT a backend (torch, onnxruntime,
+openvino) or ``compile`` (torch.compile); trained presets (shipped weights) also get their
+EPE on held-out synthetic pairs. Writes bench.md, bench.json and bench.png (memory and time
+against resolution) and prints the table with the cascade / single-volume and
+default / SGBM ratios.
 """
 from __future__ import annotations
 
@@ -19,13 +23,17 @@ from typing import Any
 import cv2
 import numpy as np
 
+from .backends import BACKENDS
 from .imageio import write_bytes_atomic, write_png
 from .progress import progress
 
 DEFAULT_SIZES = "640x480,960x512,1280x720,1920x1080"
-DEFAULT_METHODS = "gwcnet_cas,gwcnet,psmnet_cas,psmnet,light_cas,sgbm"
+DEFAULT_METHODS = "gwcnet_cas,gwcnet,psmnet_cas,psmnet,light_cas,light_cas:onnxruntime,light_cas:openvino,sgbm"
 PAIRS = {"gwcnet_cas": "gwcnet", "psmnet_cas": "psmnet"}
+DEFAULT_PRESET = "light_cas"
 SGBM_DISPARITIES = 128
+VARIANTS = (*BACKENDS, "compile")
+ACCURACY_SIZE = (256, 512)
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -42,44 +50,75 @@ def _pair(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     return sample.left, sample.right
 
 
-def measure(method: str, width: int, height: int, device: str, precision: str, warmup: int,
-            repeats: int) -> dict[str, Any]:
-    """One configuration in this process: timings (median, p95 per section) and peak memory."""
-    import torch
-    left, right = _pair(width, height)
-    rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+def make_runner(method: str, device: str, precision: str) -> Any:
+    """SGBM, or the preset's estimator (shipped weights when there are any, else random ones)
+    with the method's backend variant. ValueError names a bad method."""
     if method == "sgbm":
         from .sgbm import SGBM
-        runner: Any = SGBM(num_disparities=SGBM_DISPARITIES)
-        run = lambda: runner.predict(left, right).timings_ms  # noqa: E731
-    else:
-        from .estimator import StereoEstimator
-        runner = StereoEstimator.from_preset(method, device=device, precision=precision)
-        run = lambda: runner.predict(left, right).timings_ms  # noqa: E731
+        return SGBM(num_disparities=SGBM_DISPARITIES)
+    from .estimator import StereoEstimator
+    from .weights import shipped_weights
+    preset, _, variant = method.partition(":")
+    variant = variant or "torch"
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r} in {method!r}; use one of {', '.join(VARIANTS)}")
+    options = {"device": device, "precision": precision, "compile": variant == "compile",
+               "backend": "torch" if variant == "compile" else variant}
+    if shipped_weights(preset).is_file():
+        return StereoEstimator.from_pretrained(preset=preset, **options)
+    return StereoEstimator.from_preset(preset, **options)
+
+
+def measure(method: str, width: int, height: int, device: str, precision: str, warmup: int,
+            repeats: int) -> dict[str, Any]:
+    """One configuration in this process: timings (median, p95 per section) and memory
+    (peak RSS, and its rise above the RSS once model and images are loaded; CUDA: max allocated)."""
+    import torch
+    left, right = _pair(width, height)
+    runner = make_runner(method, device, precision)
     cuda = device.startswith("cuda")
+    rss_loaded = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     for _ in range(warmup):
-        run()
+        runner.predict(left, right)
     if cuda:
         torch.cuda.reset_peak_memory_stats()
     samples: dict[str, list[float]] = {}
     for _ in range(repeats):
-        for key, value in run().items():
+        for key, value in runner.predict(left, right).timings_ms.items():
             samples.setdefault(key, []).append(value)
     result = {"method": method, "width": width, "height": height, "device": device,
               "timings_ms": {k: {"median": float(np.median(v)), "p95": float(np.percentile(v, 95))}
                              for k, v in samples.items()}}
     if cuda:
-        result["peak_mb"] = torch.cuda.max_memory_allocated() / 2 ** 20
+        result["peak_mb"] = result["inference_mb"] = torch.cuda.max_memory_allocated() / 2 ** 20
     else:
         result["peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-        result["baseline_mb"] = rss_before
+        result["inference_mb"] = result["peak_mb"] - rss_loaded
     return result
 
 
-def _subprocess(method: str, size: tuple[int, int], args: argparse.Namespace) -> dict[str, Any]:
-    command = [sys.executable, "-m", "casstereo_core.bench", "--one", method, f"{size[0]}x{size[1]}",
+def accuracy(method: str, device: str, precision: str, pairs: int) -> dict[str, Any] | None:
+    """EPE and bad-2 (%) on ``pairs`` held-out synthetic pairs, or None for an untrained preset."""
+    from .data import heldout_set
+    runner = make_runner(method, device, precision)
+    if not getattr(runner, "trained", True):
+        return None
+    err_sum, bad, count = 0.0, 0, 0
+    for sample in heldout_set(pairs, *ACCURACY_SIZE):
+        pred = runner.predict(sample.left, sample.right).disparity
+        mask = np.isfinite(sample.disparity) & (sample.disparity > 0)
+        err = np.abs(np.nan_to_num(pred, nan=0.0) - sample.disparity)[mask]
+        err_sum, bad, count = err_sum + float(err.sum()), bad + int((err > 2).sum()), count + int(mask.sum())
+    return {"epe": err_sum / max(count, 1), "bad2": 100.0 * bad / max(count, 1), "pairs": pairs}
+
+
+def _run_one(kind: str, method: str, size: tuple[int, int], args: argparse.Namespace) -> dict[str, Any]:
+    """``kind`` (measure | accuracy) of one method in a fresh subprocess; errors become an "error" entry."""
+    command = [sys.executable, "-m", "casstereo_core.bench", f"--{kind}", method, f"{size[0]}x{size[1]}",
                "--device", args.device, "--precision", args.precision, "--warmup", str(args.warmup),
-               "--repeats", str(args.repeats)]
+               "--repeats", str(args.repeats), "--accuracy-pairs", str(args.accuracy_pairs)]
+    if args.threads:
+        command += ["--threads", str(args.threads)]
     done = subprocess.run(command, capture_output=True, text=True)
     if done.returncode != 0:
         reason = (done.stderr.strip().splitlines() or ["no output"])[-1]
@@ -88,38 +127,48 @@ def _subprocess(method: str, size: tuple[int, int], args: argparse.Namespace) ->
 
 
 def _ratio_rows(results: list[dict[str, Any]]) -> list[str]:
+    """Cascade / single volume at each size, and each default-preset variant / SGBM at 640x480."""
     index = {(r["method"], r["width"], r["height"]): r for r in results if "error" not in r}
+    pairs = [(cascade, single, w, h) for cascade, single in PAIRS.items()
+             for (m, w, h) in sorted(index) if m == cascade and (single, w, h) in index]
+    pairs += [(m, "sgbm", w, h) for (m, w, h) in sorted(index)
+              if m.partition(":")[0] == DEFAULT_PRESET and (w, h) == (640, 480) and ("sgbm", w, h) in index]
     rows = []
-    for cascade, single in PAIRS.items():
-        for (m, w, h), r in sorted(index.items()):
-            s = index.get((single, w, h))
-            if m != cascade or s is None:
-                continue
-            rows.append(f"| {cascade} / {single} | {w}x{h} | {r['peak_mb'] / s['peak_mb']:.2f} | "
-                        f"{r['timings_ms']['total']['median'] / s['timings_ms']['total']['median']:.2f} |")
-    default, sgbm = index.get(("light_cas", 640, 480)), index.get(("sgbm", 640, 480))
-    if default and sgbm:
-        rows.append(f"| light_cas / SGBM | 640x480 | {default['peak_mb'] / sgbm['peak_mb']:.2f} | "
-                    f"{default['timings_ms']['total']['median'] / sgbm['timings_ms']['total']['median']:.2f} |")
+    for a, b, w, h in pairs:
+        r, s = index[(a, w, h)], index[(b, w, h)]
+        rows.append(f"| {a} / {b} | {w}x{h} | {r['inference_mb'] / max(s['inference_mb'], 1e-9):.2f} | "
+                    f"{r['peak_mb'] / s['peak_mb']:.2f} | "
+                    f"{r['timings_ms']['total']['median'] / s['timings_ms']['total']['median']:.2f} |")
     return rows
 
 
-def to_markdown(results: list[dict[str, Any]], hardware: str) -> str:
+def to_markdown(results: list[dict[str, Any]], accuracies: dict[str, dict[str, Any] | None],
+                hardware: str) -> str:
+    """The timing table, the ratio table and the held-out accuracy of trained methods."""
     lines = [f"Hardware: {hardware}", "",
-             "| method | size | peak memory (MB) | median (ms) | p95 (ms) | per stage, median (ms) |",
-             "| --- | --- | --- | --- | --- | --- |"]
+             "| method | size | peak RSS (MB) | inference (MB) | median (ms) | p95 (ms) | per section, median (ms) |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
     for r in results:
         size = f"{r['width']}x{r['height']}"
         if "error" in r:
-            lines.append(f"| {r['method']} | {size} | - | - | - | failed: {r['error']} |")
+            lines.append(f"| {r['method']} | {size} | - | - | - | - | failed: {r['error']} |")
             continue
         t = r["timings_ms"]
-        stages = ", ".join(f"{k} {v['median']:.0f}" for k, v in t.items() if k != "total")
-        lines.append(f"| {r['method']} | {size} | {r['peak_mb']:.0f} | {t['total']['median']:.0f} | "
-                     f"{t['total']['p95']:.0f} | {stages} |")
+        sections = ", ".join(f"{k} {v['median']:.0f}" for k, v in t.items() if k != "total")
+        lines.append(f"| {r['method']} | {size} | {r['peak_mb']:.0f} | {r['inference_mb']:.0f} | "
+                     f"{t['total']['median']:.0f} | {t['total']['p95']:.0f} | {sections} |")
     ratios = _ratio_rows(results)
     if ratios:
-        lines += ["", "| ratio | size | memory | latency |", "| --- | --- | --- | --- |", *ratios]
+        lines += ["", "| ratio | size | inference memory | peak RSS | latency |", "| --- | --- | --- | --- | --- |",
+                  *ratios]
+    scored = {m: a for m, a in accuracies.items() if a}
+    if scored:
+        pairs = next(iter(scored.values())).get("pairs", "?")
+        lines += ["", f"Held-out synthetic accuracy ({pairs} pairs, {ACCURACY_SIZE[1]}x{ACCURACY_SIZE[0]}; "
+                      "untrained presets are not scored):", "",
+                  "| method | EPE (px) | bad-2 (%) |", "| --- | --- | --- |"]
+        lines += [f"| {m} | {a['epe']:.2f} | {a['bad2']:.1f} |" if "error" not in a else f"| {m} | failed: {a['error']} | |"
+                  for m, a in scored.items()]
     return "\n".join(lines) + "\n"
 
 
@@ -156,31 +205,45 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sizes", default=DEFAULT_SIZES, help="comma-separated WxH")
-    parser.add_argument("--methods", default=DEFAULT_METHODS, help="presets and/or sgbm, comma-separated")
+    parser.add_argument("--methods", default=DEFAULT_METHODS,
+                        help="comma-separated: sgbm and/or PRESET[:VARIANT], VARIANT one of " + ", ".join(VARIANTS))
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--precision", default="fp32", choices=["fp32", "fp16", "bf16"])
+    parser.add_argument("--threads", type=int, default=0, help="torch and OpenCV threads (0: their defaults)")
     parser.add_argument("--warmup", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--accuracy-pairs", type=int, default=8,
+                        help="held-out synthetic pairs scored per trained method (0: none)")
     parser.add_argument("--out", type=Path, default=Path("out/bench"))
 
 
 def run(args: argparse.Namespace) -> int:
-    from .train import hardware
     import torch
+
+    from .train import hardware
     sizes = [_size(s) for s in args.sizes.split(",")]
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    results = []
-    bar = progress(total=len(sizes) * len(methods), desc="bench", unit="config")
+    scored = methods if args.accuracy_pairs > 0 else []
+    results: list[dict[str, Any]] = []
+    accuracies: dict[str, dict[str, Any] | None] = {}
+    bar = progress(total=len(sizes) * len(methods) + len(scored), desc="bench", unit="config")
     for size in sizes:
         for method in methods:
             bar.set_postfix_str(f"{method} {size[0]}x{size[1]}")
-            results.append(_subprocess(method, size, args))
+            results.append(_run_one("measure", method, size, args))
             bar.update(1)
+    for method in scored:
+        bar.set_postfix_str(f"{method} accuracy")
+        accuracies[method] = _run_one("accuracy", method, ACCURACY_SIZE[::-1], args).get("accuracy")
+        bar.update(1)
     bar.close()
     args.out.mkdir(parents=True, exist_ok=True)
-    table = to_markdown(results, hardware(torch.device(args.device)))
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    table = to_markdown(results, accuracies, hardware(torch.device(args.device)))
+    report = {"hardware": hardware(torch.device(args.device)), "results": results, "accuracy": accuracies}
     write_bytes_atomic(args.out / "bench.md", table.encode())
-    write_bytes_atomic(args.out / "bench.json", (json.dumps(results, indent=2) + "\n").encode())
+    write_bytes_atomic(args.out / "bench.json", (json.dumps(report, indent=2) + "\n").encode())
     plot(results, args.out / "bench.png")
     print(table)
     print(f"wrote {args.out / 'bench.md'}, bench.json, bench.png")
@@ -188,13 +251,24 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _one(argv: list[str]) -> int:
+    """The subprocess side: one measurement or accuracy run, printed as one JSON line."""
     parser = argparse.ArgumentParser()
-    parser.add_argument("--one", nargs=2, metavar=("METHOD", "WxH"))
+    group = parser.add_mutually_exclusive_group(required=True)
+    group.add_argument("--measure", nargs=2, metavar=("METHOD", "WxH"))
+    group.add_argument("--accuracy", nargs=2, metavar=("METHOD", "WxH"))
     add_arguments(parser)
     args = parser.parse_args(argv)
-    width, height = _size(args.one[1])
+    if args.threads:
+        import torch
+        torch.set_num_threads(args.threads)
+        cv2.setNumThreads(args.threads)
     start = time.perf_counter()
-    result = measure(args.one[0], width, height, args.device, args.precision, args.warmup, args.repeats)
+    if args.measure:
+        width, height = _size(args.measure[1])
+        result = measure(args.measure[0], width, height, args.device, args.precision, args.warmup, args.repeats)
+    else:
+        result = {"method": args.accuracy[0],
+                  "accuracy": accuracy(args.accuracy[0], args.device, args.precision, args.accuracy_pairs)}
     result["wall_s"] = time.perf_counter() - start
     print(json.dumps(result))
     return 0

@@ -1,8 +1,6 @@
 """The N-stage cascade cost-volume network, composed from the parts in this package."""
 from __future__ import annotations
 
-from collections.abc import Callable
-from contextlib import AbstractContextManager
 from dataclasses import dataclass
 
 import torch
@@ -14,12 +12,10 @@ from .hypotheses import local_spread, residual_hypotheses, uniform_hypotheses, v
 from .presets import Preset, StageSpec
 from .regression import confidence, soft_argmin
 from .regularization import CostAggregation2D, CostRegularization
-from .timing import untimed
+from .timing import Timer, untimed
 from .upsampling import ConvexUpsampler
 from .volumes import concatenation, groupwise_correlation, normalize_groups
 from .warping import warp_right
-
-Timer = Callable[[str], AbstractContextManager]
 
 
 @dataclass
@@ -65,23 +61,31 @@ class CascadeStage(nn.Module):
     def cost_volume(self, left: tuple[torch.Tensor, torch.Tensor | None],
                     right: tuple[torch.Tensor, torch.Tensor | None], planes: torch.Tensor) -> torch.Tensor:
         """Features per view (B x C x h x w, concat B x Cc x h x w) and volume planes
-        B x Dv x h x w in this stage's pixels -> volume B x (G + 2Cc) x Dv x h x w."""
+        B x Dv x h x w in this stage's pixels -> volume B x (G + 2Cc) x Dv x h x w.
+
+        Built one plane at a time, so the warped right features (C channels per plane) never
+        exist for all planes at once.
+        """
         spec = self.spec
         if spec.correlation == "cosine":
             left = (normalize_groups(left[0], spec.groups), left[1])
             right = (normalize_groups(right[0], spec.groups), right[1])
         sources = ([right[0]] if spec.groups else []) + ([right[1]] if spec.concat else [])
-        warped, valid = warp_right(torch.cat(sources, dim=1) if len(sources) > 1 else sources[0], planes)
-        parts = []
-        if spec.groups:
-            parts.append(groupwise_correlation(left[0], warped[:, :spec.channels], spec.groups))
-        if spec.concat:
-            parts.append(concatenation(left[1], warped[:, -spec.concat:], valid))
-        return torch.cat(parts, dim=1) if len(parts) > 1 else parts[0]
+        source = torch.cat(sources, dim=1) if len(sources) > 1 else sources[0]
+        b, _, h, w = source.shape
+        volume = source.new_empty(b, spec.volume_channels, planes.shape[1], h, w)
+        for d in range(planes.shape[1]):
+            warped, valid = warp_right(source, planes[:, d:d + 1])
+            if spec.groups:
+                volume[:, :spec.groups, d:d + 1] = groupwise_correlation(left[0], warped[:, :spec.channels],
+                                                                         spec.groups)
+            if spec.concat:
+                volume[:, spec.groups:, d:d + 1] = concatenation(left[1], warped[:, -spec.concat:], valid)
+        return volume
 
     def forward(self, left: tuple[torch.Tensor, torch.Tensor | None],
                 right: tuple[torch.Tensor, torch.Tensor | None], hypotheses: torch.Tensor,
-                max_disparity: float, all_heads: bool = False) -> StageOutput:
+                max_disparity: float | torch.Tensor, all_heads: bool = False) -> StageOutput:
         """hypotheses: B x D x h x w in full-resolution pixels; planes beyond
         ``max_disparity`` get no probability."""
         spec = self.spec
@@ -115,20 +119,29 @@ class CascadeStereo(nn.Module):
         self.features = features
         self.stages = nn.ModuleList(stages)
 
-    def forward(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float | None = None,
+    def check_max_disparity(self, max_disparity: float | torch.Tensor | None) -> float | torch.Tensor:
+        """The preset's range when None; a number above it is refused. A 0-d tensor passes
+        unchecked (it stays a graph input when the network is exported)."""
+        trained = float(self.preset.max_disparity)
+        if isinstance(max_disparity, torch.Tensor):
+            return max_disparity
+        value = float(max_disparity or trained)
+        if value > trained:
+            raise ValueError(f"max_disparity {value:g} exceeds the preset's range {trained:g}; "
+                             f"run at a lower scale instead")
+        return value
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float | torch.Tensor | None = None,
                 timer: Timer = untimed, all_heads: bool = False) -> CascadeOutput:
-        """left, right: B x 3 x H x W in [0, 1], H and W multiples of preset.input_multiple."""
+        """left, right: B x 3 x H x W in [0, 1], H and W multiples of preset.input_multiple;
+        max_disparity: full-resolution pixels (a float, or a 0-d tensor for export)."""
         multiple = self.preset.input_multiple
         if left.shape != right.shape or left.dim() != 4 or left.shape[1] != 3:
             raise ValueError(f"expected left and right B x 3 x H x W alike, got "
                              f"{tuple(left.shape)} and {tuple(right.shape)}")
         if left.shape[-2] % multiple or left.shape[-1] % multiple:
             raise ValueError(f"input size {tuple(left.shape[-2:])} is not a multiple of {multiple}; pad first")
-        trained = self.preset.max_disparity
-        max_disparity = float(max_disparity or trained)
-        if max_disparity > trained:
-            raise ValueError(f"max_disparity {max_disparity:g} exceeds the preset's range {trained:g}; "
-                             f"run at a lower scale instead")
+        max_disparity = self.check_max_disparity(max_disparity)
         batch = left.shape[0]
         with timer("features"):
             pyramid = self.features(torch.cat([left, right], dim=0))

@@ -6,6 +6,7 @@ import json
 import sys
 from pathlib import Path
 
+from .backends import BACKENDS
 from .presets import PresetError
 
 
@@ -18,13 +19,16 @@ def _add_model_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", help="preset name (default: the shipped default)")
     parser.add_argument("--device", default="cpu", help="cpu, cuda or auto (default: cpu)")
     parser.add_argument("--precision", default="fp32", choices=["fp32", "fp16", "bf16"])
+    parser.add_argument("--backend", default="torch", choices=list(BACKENDS),
+                        help="inference engine (onnxruntime, openvino: CPU, fp32)")
 
 
 def load_estimator(args: argparse.Namespace):
     """The estimator the model arguments name (trained weights only)."""
     from .estimator import StereoEstimator
     return StereoEstimator.from_pretrained(weights=args.weights, preset=args.preset,
-                                           device=args.device, precision=args.precision)
+                                           device=args.device, precision=args.precision,
+                                           backend=args.backend)
 
 
 def cmd_infer(args: argparse.Namespace) -> int:
@@ -69,6 +73,22 @@ def cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    """Write the network as ONNX (dynamic height and width, max_disparity an input)."""
+    from .estimator import StereoEstimator
+    from .export import export_onnx
+    out = Path(args.output)
+    if not out.parent.is_dir():
+        raise CliError(f"output folder {out.parent} does not exist")
+    estimator = StereoEstimator.from_pretrained(weights=args.weights, preset=args.preset)
+    metadata = {"weights": str(estimator.source), **estimator.metadata}
+    metadata.pop("preset", None)
+    export_onnx(estimator.model, out, metadata)
+    print(f"wrote {out} (preset {estimator.preset.name}; inputs left, right: 1x3xHxW float in [0, 1], "
+          f"H and W multiples of {estimator.preset.input_multiple}; max_disparity: scalar px)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="casstereo", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -85,6 +105,12 @@ def build_parser() -> argparse.ArgumentParser:
     info = sub.add_parser("info", help="print a weights file's preset and provenance")
     info.add_argument("weights")
     info.set_defaults(func=cmd_info)
+
+    export = sub.add_parser("export", help="write the network as ONNX")
+    export.add_argument("-o", "--output", required=True, help="OUT.onnx")
+    export.add_argument("--weights", help="weights file (default: the shipped weights of --preset)")
+    export.add_argument("--preset", help="preset name (default: the shipped default)")
+    export.set_defaults(func=cmd_export)
 
     from . import bench, evaluate, train
     ev = sub.add_parser("eval", help="accuracy against ground truth, beside tuned SGBM")

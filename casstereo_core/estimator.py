@@ -9,12 +9,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .allocator import keep_freed_memory
+from .backends import PRECISIONS, make_backend
 from .cascade import CascadeStereo, build_model
 from .presets import Preset, load_preset, presets
 from .timing import SectionTimer
 from .weights import DEFAULT_PRESET, WeightsError, load_into, read_weights, shipped_weights
 
-PRECISIONS = {"fp32": None, "fp16": torch.float16, "bf16": torch.bfloat16}
 _SCALES = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0,
            np.dtype(np.float32): 1.0, np.dtype(np.float64): 1.0}
 
@@ -99,14 +100,18 @@ class StereoEstimator:
 
     def __init__(self, model: CascadeStereo, device: str | torch.device = "cpu", trained: bool = False,
                  precision: str = "fp32", metadata: dict[str, str] | None = None,
-                 source: str | None = None) -> None:
-        self.device = resolve_device(device)
+                 source: str | None = None, backend: str = "torch", compile: bool = False) -> None:
+        # the ONNX backends run on the CPU, so "auto" means the CPU for them
+        self.device = resolve_device("cpu" if backend != "torch" and str(device) == "auto" else device)
         if precision not in PRECISIONS:
             raise ValueError(f"unknown precision {precision!r}; use {', '.join(PRECISIONS)}")
         if precision == "fp16" and self.device.type != "cuda":
             raise ValueError("precision fp16 needs a CUDA device; use fp32 or bf16 on the CPU")
         self.precision = precision
+        if self.device.type == "cpu":
+            keep_freed_memory()
         self.model = model.to(self.device).eval()
+        self.backend = make_backend(backend, self.model, self.device, precision, compile)
         self.trained = trained
         self.metadata = metadata or {}
         self.source = source
@@ -122,17 +127,20 @@ class StereoEstimator:
 
     @classmethod
     def from_preset(cls, preset: str | Preset, device: str = "cpu", precision: str = "fp32",
-                    seed: int = 0) -> StereoEstimator:
+                    seed: int = 0, backend: str = "torch", compile: bool = False) -> StereoEstimator:
         """An untrained network (random weights from ``seed``), for tests and benchmarks."""
         spec = load_preset(preset) if isinstance(preset, str) else preset
         torch.manual_seed(seed)
-        return cls(build_model(spec), device, trained=False, precision=precision, source=f"preset {spec.name}")
+        return cls(build_model(spec), device, trained=False, precision=precision, source=f"preset {spec.name}",
+                   backend=backend, compile=compile)
 
     @classmethod
     def from_pretrained(cls, weights: str | Path | None = None, preset: str | None = None,
-                        device: str = "cpu", precision: str = "fp32") -> StereoEstimator:
+                        device: str = "cpu", precision: str = "fp32", backend: str = "torch",
+                        compile: bool = False) -> StereoEstimator:
         """Trained weights: a file, or the package's shipped weights for ``preset``
-        (the default preset when both are None)."""
+        (the default preset when both are None), run by ``backend`` (torch, onnxruntime,
+        openvino), optionally torch.compile'd."""
         if weights is None:
             path = shipped_weights(preset or DEFAULT_PRESET)
             if not path.is_file():
@@ -149,7 +157,8 @@ class StereoEstimator:
             raise WeightsError(f"{path}: its preset {spec.name!r} differs from the bundled preset of that name")
         model = build_model(spec)
         load_into(model, tensors, str(path))
-        return cls(model, device, trained=True, precision=precision, metadata=metadata, source=str(path))
+        return cls(model, device, trained=True, precision=precision, metadata=metadata, source=str(path),
+                   backend=backend, compile=compile)
 
     def predict(self, left: np.ndarray, right: np.ndarray, max_disparity: float | None = None,
                 scale: float = 1.0) -> StereoOutput:
@@ -174,12 +183,10 @@ class StereoEstimator:
                     pair = F.interpolate(pair, size=(net_h, net_w), mode="bilinear", align_corners=False,
                                          antialias=scale < 1.0)
                 pair = pad_to_multiple(pair, self.preset.input_multiple)
-            dtype = PRECISIONS[self.precision]
-            with torch.autocast(self.device.type, dtype=dtype or torch.float32, enabled=dtype is not None):
-                net_max = None if max_disparity is None else max_disparity * scale
-                out = self.model(pair[:1], pair[1:], max_disparity=net_max, timer=timer)
+            net_max = None if max_disparity is None else self.model.check_max_disparity(max_disparity * scale)
+            conf, fulls = self.backend(pair[:1], pair[1:], net_max, timer)
             with timer("postprocess"):
-                maps = torch.cat([out.confidence] + [s.full for s in out.stages], dim=1).float()
+                maps = torch.cat([conf, *fulls], dim=1).float()
                 maps = crop_to(maps, (net_h, net_w))
                 if (net_h, net_w) != (h, w):
                     maps = F.interpolate(maps, size=(h, w), mode="bilinear", align_corners=False)

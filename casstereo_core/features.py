@@ -141,8 +141,9 @@ class StageFeatures(nn.Module):
         x = self.lateral(lateral)
         if self.top_down is None or coarser is None:
             return x
-        up = F.interpolate(coarser, size=x.shape[-2:], mode="bilinear", align_corners=False)
-        return self.smooth(x + self.top_down(up))
+        # The 1x1 projection commutes with bilinear upsampling: project at the coarse size.
+        up = F.interpolate(self.top_down(coarser), size=x.shape[-2:], mode="bilinear", align_corners=False)
+        return self.smooth(x + up)
 
 
 class ConcatHead(nn.Module):

@@ -31,7 +31,7 @@ def residual_hypotheses(
     center: torch.Tensor,
     num_planes: int,
     interval: float,
-    max_disparity: float,
+    max_disparity: float | torch.Tensor,
     spread: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Planes of a refining stage, centred per pixel on the previous prediction.

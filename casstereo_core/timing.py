@@ -3,9 +3,12 @@ from __future__ import annotations
 
 import contextlib
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager
 
 import torch
+
+Timer = Callable[[str], AbstractContextManager]
 
 
 class SectionTimer:

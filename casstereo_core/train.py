@@ -21,6 +21,7 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader, Sampler
 
+from .allocator import keep_freed_memory
 from .cascade import CascadeStereo, build_model
 from .loss import cascade_loss, valid_mask
 from .presets import Preset, load_preset, preset_from_json
@@ -51,6 +52,7 @@ class Recipe:
     clip: float
     base_seed: int
     augment: bool
+    scenes: str
 
     def schedule(self, step: int) -> float:
         """LR factor: linear warm-up, then cosine decay to 5 % at total_steps."""
@@ -95,6 +97,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--augment", action=argparse.BooleanOptionalAction, default=True,
                         help="camera effects and training augmentations (--no-augment: clean views, "
                              "a first curriculum phase)")
+    parser.add_argument("--scenes", default="full", choices=["simple", "full"],
+                        help="scene generator level (simple: a first curriculum phase)")
     parser.add_argument("--device", default="auto")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     parser.add_argument("--workers", type=int, default=1, help="data loader processes")
@@ -181,12 +185,14 @@ def validate(model: CascadeStereo, pairs: list, device: torch.device) -> tuple[f
 
 
 def run(args: argparse.Namespace) -> int:
-    from .data import ProceduralStereoDataset, heldout_set
+    from .data import SCENE_SETS, ProceduralStereoDataset, heldout_set
     from .estimator import resolve_device
 
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     device = resolve_device(args.device)
+    if device.type == "cpu":
+        keep_freed_memory()
     if world > 1:
         dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
         if device.type == "cuda":
@@ -198,7 +204,7 @@ def run(args: argparse.Namespace) -> int:
     preset: Preset = load_preset(args.preset)
     out = Path(args.out or f"runs/{preset.name}")
     recipe = Recipe(preset.name, args.batch * world, height, width, args.lr, args.weight_decay,
-                    args.steps, args.warmup, args.clip, args.seed, args.augment)
+                    args.steps, args.warmup, args.clip, args.seed, args.augment, args.scenes)
     ckpt_path = out / CHECKPOINT
     if not args.resume and ckpt_path.exists():
         raise CheckpointError(f"{ckpt_path} exists: pass --resume to continue it, or choose another --out")
@@ -225,7 +231,7 @@ def run(args: argparse.Namespace) -> int:
     model.train()
 
     dataset = ProceduralStereoDataset(10 ** 9, height, width, preset.max_disparity, base_seed=args.seed,
-                                      augment=args.augment)
+                                      config=SCENE_SETS[args.scenes], augment=args.augment)
     remaining = max(0, args.steps - step)
     loader = DataLoader(dataset, batch_size=args.batch,
                         sampler=SeedRange(step * recipe.batch, remaining, args.batch, rank, world),
@@ -253,7 +259,7 @@ def run(args: argparse.Namespace) -> int:
                "epe": f"{avg['epe']:.3f}", "bad2": f"{avg['bad2']:.2f}", "val_epe": "", "val_bad2": ""}
         provenance = {"recipe": {**vars(recipe), "optimizer": "AdamW", "schedule": "warm-up + cosine",
                                  "loss": "smooth-L1, stage weights " + str(list(preset.loss_weights)),
-                                 "data": "casstereo_core.data procedural scenes"},
+                                 "data": f"casstereo_core.data procedural scenes ({args.scenes})"},
                       "steps": step, "samples": step * recipe.batch, "train_minutes": round(minutes, 1),
                       "hardware": hardware(device)}
         if history:
@@ -275,8 +281,7 @@ def run(args: argparse.Namespace) -> int:
     interrupted = False
     previous_handlers = {sig: signal.signal(sig, signal.default_int_handler)
                          for sig in (signal.SIGINT, signal.SIGTERM)}  # also when started in the background
-    bar = progress(total=args.steps, desc=f"train {preset.name}", unit="step", disable=rank != 0)
-    bar.update(step)
+    bar = progress(total=args.steps, desc=f"train {preset.name}", unit="step", disable=rank != 0, initial=step)
     try:
         batches = iter(loader)
         while step < args.steps:

@@ -1,4 +1,5 @@
-"""The `casstereo` command: casstereo_core's subcommands plus the ROS-side `replay` and `demo`.
+"""The `casstereo` command: casstereo_core's subcommands plus the ROS-side `replay`, `demo`
+and `bench-node`.
 
 casstereo_core's own command line (`python -m casstereo_core.cli`) never imports rclpy;
 this wrapper adds the subcommands that need ROS messages.
@@ -11,7 +12,7 @@ from pathlib import Path
 
 from casstereo_core import cli as core_cli
 
-from . import replay
+from . import bench_node, replay
 
 DEMO_BAG = "synthetic_rgb"
 
@@ -49,6 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="out/demo", help="output bag; the panel goes to OUT_panel.png")
     demo.add_argument("--params", type=Path, help="stereo_node parameter file (default: the defaults)")
     demo.set_defaults(func=cmd_demo)
+    bn = sub.add_parser("bench-node", help="stereo_node's per-frame cost beyond the network, over DDS")
+    bench_node.add_arguments(bn)
+    bn.set_defaults(func=bench_node.run)
     return parser
 
 

@@ -180,7 +180,7 @@ class StereoNode(Node):
 
     def _describe(self, estimator: StereoEstimator) -> str:
         return (f"preset {estimator.preset.name} from {estimator.source}, {estimator.device}, "
-                f"{estimator.precision}")
+                f"{estimator.precision}, backend {estimator.backend.name}")
 
     # --- input --------------------------------------------------------------------------
 
@@ -239,10 +239,14 @@ class StereoNode(Node):
         for warning in result.warnings:
             self._diag.frame_warning(warning.kind, warning.message, time.monotonic())
             self._log("warning", warning.kind, f"{warning.kind}: {warning.message}")
+        start = time.perf_counter()
         for topic, msg in result.outputs.items():
             self._publishers_by_topic[topic].publish(msg)
+        timings = result.timings_ms
+        timings["publish"] = 1000.0 * (time.perf_counter() - start)
+        timings["overhead"] = timings["decode"] + timings["encode"] + timings["publish"]
         latency = self.get_clock().now() - Time.from_msg(result.header.stamp)
-        self._diag.published(time.monotonic(), result.timings_ms, latency.nanoseconds / 1e6)
+        self._diag.published(time.monotonic(), timings, latency.nanoseconds / 1e6)
 
     # --- diagnostics --------------------------------------------------------------------
 
@@ -251,7 +255,7 @@ class StereoNode(Node):
         estimator, params = pipeline.estimator, pipeline.params
         info = {"device": str(estimator.device), "preset": estimator.preset.name,
                 "weights": str(estimator.source), "precision": estimator.precision,
-                "scale": f"{params.scale:g}", "max disparity (px)": f"{pipeline.max_disparity:g}",
+                "backend": estimator.backend.name, "scale": f"{params.scale:g}", "max disparity (px)": f"{pipeline.max_disparity:g}",
                 "torch threads": str(params.torch_threads or torch.get_num_threads())}
         report = self._diag.report(time.monotonic(), self.get_clock().now().to_msg(), info,
                                    _hardware_id(estimator))

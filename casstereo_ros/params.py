@@ -15,7 +15,7 @@ import yaml
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 
 import casstereo_core
-from casstereo_core.estimator import PRECISIONS
+from casstereo_core.backends import BACKENDS, PRECISIONS
 
 from .conversions import DEPTH_ENCODINGS
 
@@ -43,6 +43,8 @@ class StereoParams:
     device: str = _param("auto", "inference device; auto picks CUDA when available",
                          choices=("auto", "cpu", "cuda"))
     precision: str = _param("fp32", "inference precision (fp16 needs CUDA)", choices=tuple(PRECISIONS))
+    backend: str = _param("torch", "inference engine: torch, or the network exported to ONNX and run by "
+                                   "onnxruntime or openvino (CPU, fp32)", choices=BACKENDS)
     max_disparity: float = _param(0.0, "disparity search range in input pixels; 0: the preset's",
                                   bounds=(0.0, 1024.0))
     scale: float = _param(1.0, "run the network at this fraction of the input size; outputs stay "
@@ -95,14 +97,15 @@ class StereoParams:
         return cls(**{k: v for k, v in values.items() if k in names()})
 
     def model_changed(self, other: StereoParams) -> bool:
-        """Whether going from self to other needs a new network (weights, preset, device, precision)."""
+        """Whether going from self to other needs a new network (weights, preset, device,
+        precision, backend)."""
         return any(getattr(self, n) != getattr(other, n) for n in MODEL_PARAMS)
 
     def sync_changed(self, other: StereoParams) -> bool:
         return any(getattr(self, n) != getattr(other, n) for n in SYNC_PARAMS)
 
 
-MODEL_PARAMS = ("preset", "weights", "device", "precision")
+MODEL_PARAMS = ("preset", "weights", "device", "precision", "backend")
 SYNC_PARAMS = ("approximate_sync", "approximate_sync_tolerance_seconds", "queue_size")
 
 

@@ -90,9 +90,11 @@ def enabled_outputs(params: StereoParams) -> dict[str, type]:
 
 def load_estimator(params: StereoParams) -> StereoEstimator:
     """The network the params ask for: ``weights`` (or the preset's shipped weights when it is
-    empty) on ``device`` at ``precision``. Raises WeightsError / ValueError naming the problem."""
+    empty) on ``device`` at ``precision``, run by ``backend``. Raises WeightsError / ValueError
+    naming the problem."""
     return StereoEstimator.from_pretrained(weights=params.weights or None, preset=params.preset,
-                                           device=params.device, precision=params.precision)
+                                           device=params.device, precision=params.precision,
+                                           backend=params.backend)
 
 
 def set_torch_threads(threads: int) -> None:

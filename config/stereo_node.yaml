@@ -10,6 +10,7 @@
     weights: ""                    # safetensors file; "": the preset's shipped weights
     device: auto                   # auto | cpu | cuda
     precision: fp32                # fp32 | bf16 | fp16 (CUDA only)
+    backend: torch                 # torch | onnxruntime | openvino (CPU, fp32)
     max_disparity: 0.0             # search range in input pixels; 0: the network's whole range
     scale: 1.0                     # network input size / image size, 0.1 .. 2.0; outputs keep the image size
     confidence_threshold: 0.0      # lower confidence: NaN in disparity, depth and points2

@@ -1,5 +1,7 @@
-"""`casstereo bench`: fresh-process measurements, the table with ratios, JSON and the plot."""
+"""`casstereo bench`: fresh-process measurements, the table with ratios, accuracy, JSON and
+the plot; `casstereo bench-node`: the real node's overhead over DDS."""
 import json
+import os
 
 from casstereo_core.cli import main
 from casstereo_core.imageio import read_image
@@ -7,15 +9,39 @@ from casstereo_core.imageio import read_image
 
 def test_bench_writes_table_json_and_plot(tmp_path, capsys):
     out = tmp_path / "bench"
-    assert main(["bench", "--sizes", "160x96", "--methods", "light_cas,sgbm,nope", "--repeats", "2",
-                 "--warmup", "0", "--out", str(out)]) == 0
+    assert main(["bench", "--sizes", "160x96", "--methods", "light_cas,light_cas:onnxruntime,sgbm,nope",
+                 "--repeats", "2", "--warmup", "0", "--accuracy-pairs", "1", "--threads", "2",
+                 "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    results = json.loads((out / "bench.json").read_text())
-    ok = {r["method"]: r for r in results if "error" not in r}
-    assert set(ok) == {"light_cas", "sgbm"}
-    assert ok["light_cas"]["peak_mb"] >= ok["light_cas"]["baseline_mb"] > 0
+    report = json.loads((out / "bench.json").read_text())
+    ok = {r["method"]: r for r in report["results"] if "error" not in r}
+    assert set(ok) == {"light_cas", "light_cas:onnxruntime", "sgbm"}
+    assert ok["light_cas"]["peak_mb"] > ok["light_cas"]["inference_mb"] >= 0
     assert {"features", "stage1", "stage3", "total"} <= set(ok["light_cas"]["timings_ms"])
-    failed = next(r for r in results if r["method"] == "nope")
+    assert {"network", "total"} <= set(ok["light_cas:onnxruntime"]["timings_ms"])
+    failed = next(r for r in report["results"] if r["method"] == "nope")
     assert "unknown preset 'nope'" in failed["error"]
     assert "| light_cas | 160x96 |" in printed and "failed: " in printed
+    # trained methods are scored on the held-out set, the backends alike; nothing else is
+    scores = report["accuracy"]
+    assert scores["nope"] is None and scores["sgbm"]["epe"] > 0
+    assert abs(scores["light_cas"]["epe"] - scores["light_cas:onnxruntime"]["epe"]) < 0.05
+    assert "| light_cas:onnxruntime |" in printed.split("Held-out synthetic accuracy")[1]
     assert read_image(out / "bench.png").shape[2] == 3
+
+
+def test_bench_node_reports_overhead_beyond_predict(tmp_path, capsys, monkeypatch):
+    from ros_helpers import REPO, domain_id
+
+    from casstereo_ros.cli import main as ros_main
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain_id()))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("AMENT_PREFIX_PATH", os.environ.get("AMENT_PREFIX_PATH", str(REPO / ".venv")))
+    assert ros_main(["bench-node", "--size", "160x96", "--frames", "3", "--out", str(tmp_path)]) == 0
+    table = capsys.readouterr().out
+    rows = {line.split("|")[1].strip(): line for line in table.splitlines() if line.startswith("| ")}
+    assert {"decode", "encode", "publish", "overhead", "inference", "latency"} <= set(rows)
+    overhead = float(rows["overhead"].split("|")[2])
+    parts = sum(float(rows[s].split("|")[2]) for s in ("decode", "encode", "publish"))
+    assert overhead > 0 and abs(overhead - parts) < 0.5
+    assert (tmp_path / "bench_node.md").read_text().strip() == table.strip()

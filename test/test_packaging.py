@@ -50,6 +50,9 @@ ROSDEP_KEYS = {
     'rosbags': 'python3-rosbags-pip',
     'safetensors': 'python3-safetensors-pip',
     'mcap': 'python3-mcap-pip',
+    'onnx': 'python3-onnx-pip',
+    'onnxruntime': 'python3-onnxruntime-pip',
+    'openvino': 'python3-openvino-pip',
     'pytest': 'python3-pytest',
     'rclpy': 'rclpy',
     'ament_index_python': 'ament_index_python',
@@ -74,6 +77,9 @@ PIP_FOR_KEY = {
     'python3-rosbags-pip': 'rosbags',
     'python3-safetensors-pip': 'safetensors',
     'python3-mcap-pip': 'mcap',
+    'python3-onnx-pip': 'onnx',
+    'python3-onnxruntime-pip': 'onnxruntime',
+    'python3-openvino-pip': 'openvino',
     'python3-pytest': 'pytest',
 }
 

@@ -119,6 +119,21 @@ def test_replay_writes_a_complete_bag(setup, capsys):
     assert "exists (pass --overwrite" in capsys.readouterr().err
 
 
+def test_replay_with_the_openvino_backend_matches_torch(setup, tmp_path, capsys):
+    root, est, params, samples = setup
+    ov_params = tmp_path / "ov.yaml"
+    ov_params.write_text(params.read_text() + "    backend: openvino\n")
+    out = tmp_path / "out"
+    assert main(["replay", str(root / "in"), "-o", str(out), "--params", str(ov_params)]) == 0
+    assert "pairs processed: 3" in capsys.readouterr().out
+    report = json.loads((out / "summary.json").read_text())
+    assert "network" in report["timings_ms"] and "stage1" not in report["timings_ms"]
+    for i, (_, msg) in enumerate(_read(out)["/disparity"]):
+        got = np.frombuffer(msg.image.data, dtype=np.float32).reshape(H, W)
+        expected = est.predict(samples[i].left, samples[i].right, max_disparity=48.0).disparity - DOFFS
+        assert np.nanmean(np.abs(got - expected)) < 0.05
+
+
 @pytest.mark.parametrize("kind", ["truncated", "missing_topic", "absent", "empty"])
 def test_bad_input_bags(setup, capsys, kind, tmp_path):
     root, _, params, _ = setup

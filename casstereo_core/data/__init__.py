@@ -2,10 +2,11 @@
 
 from .dataset import ProceduralStereoDataset, render_pair
 from .heldout import HELDOUT_SEED_BASE, heldout_set
-from .scenes import SceneConfig, StereoSample
+from .scenes import SCENE_SETS, SceneConfig, StereoSample
 
 __all__ = [
     "HELDOUT_SEED_BASE",
+    "SCENE_SETS",
     "ProceduralStereoDataset",
     "SceneConfig",
     "StereoSample",

@@ -88,6 +88,15 @@ class SceneConfig:
             raise ValueError(f"SceneConfig.{name} must satisfy {low} <= low <= high <= {high}, got {(lo, hi)}")
 
 
+# Curriculum levels (Mayer et al.: simple scenes first, then the full generator). "simple":
+# few objects, rare rooms, thin structures, holes and flat patches, and at most half the range.
+SCENE_SETS = {
+    "simple": SceneConfig(object_count=(2, 8), p_room=0.2, p_thin=0.05, p_holes=0.05, p_textureless=0.03,
+                          p_small_range=0.1, p_beyond_range=0.0, main_range=(0.1, 0.5)),
+    "full": SceneConfig(),
+}
+
+
 @dataclass
 class Layer:
     """One surface. Patch arrays are (h, w) with top-left at window pixel (x0, y0)."""

@@ -1,12 +1,12 @@
 name: light_cas
 description: >-
-  Three-stage cascade sized for CPUs (1/8, 1/4, 1/2) with 2D cost aggregation; the shipped
-  default.
+  Three-stage cascade sized for CPUs (1/8, 1/4, 1/2): 3D regularisation of the small 1/8 volume,
+  2D cost aggregation in the refining stages; the shipped default.
 backbone: light
 max_disparity: 192
 stages:
   - {stride: 8, planes: 48, interval: 4, volume_planes: 24, channels: 64, groups: 8, concat: 0,
-     regularization_channels: 64, hourglasses: 1, aggregation: 2d, correlation: cosine}
+     regularization_channels: 16, hourglasses: 1, aggregation: 3d, correlation: cosine}
   - {stride: 4, planes: 16, interval: 1, volume_planes: 16, channels: 32, groups: 8, concat: 0,
      regularization_channels: 48, hourglasses: 1, aggregation: 2d, correlation: cosine, spread: true}
   - {stride: 2, planes: 8, interval: 0.5, volume_planes: 8, channels: 16, groups: 4, concat: 0,

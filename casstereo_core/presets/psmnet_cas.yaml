@@ -1,10 +1,11 @@
 name: psmnet_cas
-description: PSMNet + cascade cost volume, the paper's stereo setting (2 stages, 1/4 and 1/2).
+description: PSMNet + cascade cost volume, the paper's stereo setting (2 stages, 1/4 and 1/2;
+  the finer stage regularises at half the width, as CasMVSNet's finer stages do).
 backbone: psmnet
 max_disparity: 192
 stages:
   - {stride: 4, planes: 48, interval: 4, volume_planes: 12, channels: 32, groups: 0, concat: 32,
      regularization_channels: 32, hourglasses: 3}
   - {stride: 2, planes: 24, interval: 1, volume_planes: 12, channels: 16, groups: 0, concat: 16,
-     regularization_channels: 32, hourglasses: 3, spread: true}
+     regularization_channels: 16, hourglasses: 3, spread: true}
 loss_weights: [0.5, 2.0]

@@ -1,0 +1,118 @@
+"""Inference backends: the network in PyTorch, or exported to ONNX and run by ONNX Runtime
+or OpenVINO. Each maps a padded pair to (confidence, per-stage disparities)."""
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .cascade import CascadeStereo
+from .export import export_onnx, output_names
+from .timing import Timer
+
+BACKENDS = ("torch", "onnxruntime", "openvino")
+PRECISIONS = {"fp32": None, "fp16": torch.float16, "bf16": torch.bfloat16}
+Maps = tuple[torch.Tensor, list[torch.Tensor]]
+
+
+class TorchBackend:
+    """The PyTorch model itself, optionally under fp16/bf16 autocast and torch.compile."""
+
+    name = "torch"
+
+    def __init__(self, model: CascadeStereo, device: torch.device, precision: str, compile: bool = False) -> None:
+        self.device, self.dtype = device, PRECISIONS[precision]
+        self.model = torch.compile(model) if compile else model
+
+    def __call__(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float | None,
+                 timer: Timer) -> Maps:
+        """left, right: 1 x 3 x H x W on the device. Returns confidence 1 x 1 x H x W and the
+        stages' disparities, each 1 x 1 x H x W, coarse to fine."""
+        with torch.autocast(self.device.type, dtype=self.dtype or torch.float32, enabled=self.dtype is not None):
+            out = self.model(left, right, max_disparity=max_disparity, timer=timer)
+        return out.confidence, [stage.full for stage in out.stages]
+
+
+class _OnnxBackend:
+    """Shared part of the ONNX runtimes: export once into a temporary file, load, run."""
+
+    name = ""
+
+    def __init__(self, model: CascadeStereo, threads: int) -> None:
+        self.max_disparity = float(model.preset.max_disparity)
+        self.outputs = output_names(len(model.preset.stages))
+        with tempfile.TemporaryDirectory(prefix="casstereo-") as folder:
+            self._load(export_onnx(model, Path(folder) / "model.onnx"), threads)
+
+    def _load(self, path: Path, threads: int) -> None:
+        raise NotImplementedError
+
+    def _run(self, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
+        raise NotImplementedError
+
+    def __call__(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float | None,
+                 timer: Timer) -> Maps:
+        """As TorchBackend.__call__ (CPU tensors)."""
+        feeds = {"left": left.contiguous().numpy(), "right": right.contiguous().numpy(),
+                 "max_disparity": np.array(max_disparity or self.max_disparity, dtype=np.float32)}
+        with timer("network"):
+            maps = [torch.from_numpy(np.asarray(m)) for m in self._run(feeds)]
+        return maps[0], maps[1:]
+
+
+class OnnxRuntimeBackend(_OnnxBackend):
+    """ONNX Runtime's CPU execution provider."""
+
+    name = "onnxruntime"
+
+    def _load(self, path: Path, threads: int) -> None:
+        import onnxruntime
+
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.log_severity_level = 3
+        self.session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+    def _run(self, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
+        return self.session.run(self.outputs, feeds)
+
+
+class OpenVinoBackend(_OnnxBackend):
+    """OpenVINO's CPU plugin."""
+
+    name = "openvino"
+
+    def _load(self, path: Path, threads: int) -> None:
+        import openvino
+
+        core = openvino.Core()
+        self.compiled = core.compile_model(core.read_model(str(path)), "CPU",
+                                           {"INFERENCE_NUM_THREADS": threads, "PERFORMANCE_HINT": "LATENCY"})
+        self.request = self.compiled.create_infer_request()
+
+    def _run(self, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
+        result = self.request.infer(feeds)
+        return [result[self.compiled.output(name)] for name in self.outputs]
+
+
+def make_backend(name: str, model: CascadeStereo, device: torch.device, precision: str,
+                 compile: bool = False) -> TorchBackend | _OnnxBackend:
+    """The backend ``name`` for ``model`` (``compile``: torch.compile, torch only);
+    ValueError naming an unsupported combination."""
+    if name not in BACKENDS:
+        raise ValueError(f"unknown backend {name!r}; use {', '.join(BACKENDS)}")
+    if name == "torch":
+        return TorchBackend(model, device, precision, compile)
+    if compile:
+        raise ValueError(f"compile applies to backend torch, not {name}")
+    if device.type != "cpu":
+        raise ValueError(f"backend {name} runs on the CPU; use device cpu (or backend torch for {device})")
+    if precision != "fp32":
+        raise ValueError(f"backend {name} runs fp32; use precision fp32 (or backend torch for {precision})")
+    try:
+        cls = OnnxRuntimeBackend if name == "onnxruntime" else OpenVinoBackend
+        return cls(model, torch.get_num_threads())
+    except ImportError as exc:
+        raise ValueError(f"backend {name} needs the {exc.name} package: pip install {exc.name}") from None

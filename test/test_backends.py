@@ -1,0 +1,81 @@
+"""Inference backends and ONNX export: the exported graph (warping included) runs in
+onnxruntime and OpenVINO and matches PyTorch; bad combinations are one-line errors."""
+import numpy as np
+import onnx
+import onnxruntime
+import pytest
+
+from casstereo_core import StereoEstimator
+from casstereo_core.cli import main
+from casstereo_core.data import heldout_set
+
+PARITY_PX = 0.05
+
+
+@pytest.fixture(scope="module")
+def pair():
+    sample = heldout_set(1, 192, 320)[0]
+    return sample.left, sample.right
+
+
+@pytest.fixture(scope="module")
+def reference(pair):
+    est = StereoEstimator.from_pretrained()
+    return {m: est.predict(*pair, max_disparity=m) for m in (None, 90.0)}
+
+
+@pytest.mark.parametrize("backend", ["onnxruntime", "openvino"])
+def test_backend_matches_torch(backend, pair, reference):
+    est = StereoEstimator.from_pretrained(backend=backend)
+    assert est.backend.name == backend
+    for max_disparity, expected in reference.items():
+        out = est.predict(*pair, max_disparity=max_disparity)
+        both = np.isfinite(out.disparity) & np.isfinite(expected.disparity)
+        assert both.mean() > 0.99
+        assert np.abs(out.disparity - expected.disparity)[both].mean() < PARITY_PX
+        assert np.abs(out.confidence - expected.confidence).mean() < 0.01
+        assert len(out.stages) == len(expected.stages) and "network" in out.timings_ms
+    # max_disparity is a graph input, not a constant baked in at export
+    capped = est.predict(*pair, max_disparity=40.0).disparity
+    assert np.nanmax(capped) <= 40.0 + 1e-3 < np.nanmax(reference[None].disparity)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"backend": "tensorrt"}, "unknown backend 'tensorrt'; use torch, onnxruntime, openvino"),
+    ({"backend": "onnxruntime", "precision": "bf16"}, "backend onnxruntime runs fp32"),
+    ({"backend": "openvino", "compile": True}, "compile applies to backend torch, not openvino"),
+])
+def test_bad_backend_combinations(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        StereoEstimator.from_preset("light_cas", **kwargs)
+
+
+def test_max_disparity_above_the_range_is_refused_before_any_backend(pair):
+    est = StereoEstimator.from_preset("light_cas", backend="onnxruntime")
+    with pytest.raises(ValueError, match="exceeds the preset's range 192"):
+        est.predict(*pair, max_disparity=300.0)
+
+
+def test_export_cli_writes_a_graph_for_any_size(tmp_path, pair, reference, capsys):
+    out = tmp_path / "light.onnx"
+    assert main(["export", "-o", str(out)]) == 0
+    assert "wrote" in capsys.readouterr().out and out.is_file()
+    assert not list(tmp_path.glob(".*tmp"))
+    graph = onnx.load(str(out))
+    meta = {p.key: p.value for p in graph.metadata_props}
+    assert '"name": "light_cas"' in meta["preset"] and "light_cas.safetensors" in meta["weights"]
+    session = onnxruntime.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    left, right = (np.ascontiguousarray(v.transpose(2, 0, 1)[None], dtype=np.float32) / 255.0 for v in pair)
+    confidence, *stages = session.run(None, {"left": left, "right": right,
+                                             "max_disparity": np.array(192.0, np.float32)})
+    assert confidence.shape == (1, 1, 192, 320) and len(stages) == 3
+    assert np.abs(stages[-1][0, 0] - reference[None].disparity).mean() < PARITY_PX
+
+
+@pytest.mark.parametrize("name, message", [("model.pt", "must end in .onnx"),
+                                           ("missing/model.onnx", "does not exist")])
+def test_export_errors_leave_nothing(tmp_path, capsys, name, message):
+    assert main(["export", "-o", str(tmp_path / name)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and message in err and err.count("\n") == 1
+    assert not list(tmp_path.rglob("*.onnx*")) and not list(tmp_path.rglob("*.pt"))
