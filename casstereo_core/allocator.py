@@ -27,5 +27,6 @@ def keep_freed_memory() -> bool:
             mallopt = getattr(libc, "mallopt", None)
         except OSError:
             mallopt = None
-        _applied = bool(mallopt and mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_MAX) and mallopt(M_TRIM_THRESHOLD, 1 << 30))
+        _applied = bool(mallopt and mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_MAX)
+                        and mallopt(M_TRIM_THRESHOLD, 1 << 30))
     return _applied

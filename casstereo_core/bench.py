@@ -3,8 +3,9 @@
 Each (method, size) runs in a fresh subprocess, so CPU peak RSS is that configuration's
 own; CUDA reports max allocated memory. Latency: warm-up runs, then the median and p95 of
 repeated runs of ``predict`` (pre-processing, network, post-processing), per section.
-A method is ``sgbm`` or ``PRESET[:VARIANT]``, VARIANT a backend (torch, onnxruntime,
-openvino) or ``compile`` (torch.compile); trained presets (shipped weights) also get their
+A method is ``sgbm`` or ``PRESET[:VARIANT][@SCALE]``, VARIANT a backend (torch, onnxruntime,
+openvino) or ``compile`` (torch.compile), SCALE the network's input scale (``predict``'s
+``scale``, outputs stay full size); trained presets (shipped weights) also get their
 EPE on held-out synthetic pairs. Writes bench.md, bench.json and bench.png (memory and time
 against resolution) and prints the table with the cascade / single-volume and
 default / SGBM ratios.
@@ -34,6 +35,7 @@ DEFAULT_PRESET = "light_cas"
 SGBM_DISPARITIES = 128
 VARIANTS = (*BACKENDS, "compile")
 ACCURACY_SIZE = (256, 512)
+MIN_RISE_MB = 16.0  # a smaller memory rise (SGBM's) makes no meaningful denominator
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -50,23 +52,40 @@ def _pair(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     return sample.left, sample.right
 
 
+class _Scaled:
+    """An estimator whose ``predict`` runs the network at ``scale``."""
+
+    def __init__(self, estimator: Any, scale: float) -> None:
+        self.estimator, self.scale, self.trained = estimator, scale, estimator.trained
+
+    def predict(self, left: np.ndarray, right: np.ndarray) -> Any:
+        return self.estimator.predict(left, right, scale=self.scale)
+
+
 def make_runner(method: str, device: str, precision: str) -> Any:
     """SGBM, or the preset's estimator (shipped weights when there are any, else random ones)
-    with the method's backend variant. ValueError names a bad method."""
+    with the method's backend variant and scale. ValueError names a bad method."""
     if method == "sgbm":
         from .sgbm import SGBM
         return SGBM(num_disparities=SGBM_DISPARITIES)
     from .estimator import StereoEstimator
     from .weights import shipped_weights
-    preset, _, variant = method.partition(":")
+    name, _, scale_text = method.partition("@")
+    try:
+        scale = float(scale_text or 1.0)
+    except ValueError:
+        raise ValueError(f"bad scale {scale_text!r} in {method!r}; use e.g. light_cas@0.5") from None
+    preset, _, variant = name.partition(":")
     variant = variant or "torch"
     if variant not in VARIANTS:
         raise ValueError(f"unknown variant {variant!r} in {method!r}; use one of {', '.join(VARIANTS)}")
     options = {"device": device, "precision": precision, "compile": variant == "compile",
                "backend": "torch" if variant == "compile" else variant}
     if shipped_weights(preset).is_file():
-        return StereoEstimator.from_pretrained(preset=preset, **options)
-    return StereoEstimator.from_preset(preset, **options)
+        estimator = StereoEstimator.from_pretrained(preset=preset, **options)
+    else:
+        estimator = StereoEstimator.from_preset(preset, **options)
+    return _Scaled(estimator, scale) if scale != 1.0 else estimator
 
 
 def measure(method: str, width: int, height: int, device: str, precision: str, warmup: int,
@@ -132,12 +151,13 @@ def _ratio_rows(results: list[dict[str, Any]]) -> list[str]:
     pairs = [(cascade, single, w, h) for cascade, single in PAIRS.items()
              for (m, w, h) in sorted(index) if m == cascade and (single, w, h) in index]
     pairs += [(m, "sgbm", w, h) for (m, w, h) in sorted(index)
-              if m.partition(":")[0] == DEFAULT_PRESET and (w, h) == (640, 480) and ("sgbm", w, h) in index]
+              if m.partition("@")[0].partition(":")[0] == DEFAULT_PRESET and (w, h) == (640, 480)
+              and ("sgbm", w, h) in index]
     rows = []
     for a, b, w, h in pairs:
         r, s = index[(a, w, h)], index[(b, w, h)]
-        rows.append(f"| {a} / {b} | {w}x{h} | {r['inference_mb'] / max(s['inference_mb'], 1e-9):.2f} | "
-                    f"{r['peak_mb'] / s['peak_mb']:.2f} | "
+        rise = (f"{r['inference_mb'] / s['inference_mb']:.2f}" if s["inference_mb"] >= MIN_RISE_MB else "-")
+        rows.append(f"| {a} / {b} | {w}x{h} | {rise} | {r['peak_mb'] / s['peak_mb']:.2f} | "
                     f"{r['timings_ms']['total']['median'] / s['timings_ms']['total']['median']:.2f} |")
     return rows
 
@@ -167,8 +187,7 @@ def to_markdown(results: list[dict[str, Any]], accuracies: dict[str, dict[str, A
         lines += ["", f"Held-out synthetic accuracy ({pairs} pairs, {ACCURACY_SIZE[1]}x{ACCURACY_SIZE[0]}; "
                       "untrained presets are not scored):", "",
                   "| method | EPE (px) | bad-2 (%) |", "| --- | --- | --- |"]
-        lines += [f"| {m} | {a['epe']:.2f} | {a['bad2']:.1f} |" if "error" not in a else f"| {m} | failed: {a['error']} | |"
-                  for m, a in scored.items()]
+        lines += [f"| {m} | {a['epe']:.2f} | {a['bad2']:.1f} |" for m, a in scored.items()]
     return "\n".join(lines) + "\n"
 
 
@@ -206,7 +225,8 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sizes", default=DEFAULT_SIZES, help="comma-separated WxH")
     parser.add_argument("--methods", default=DEFAULT_METHODS,
-                        help="comma-separated: sgbm and/or PRESET[:VARIANT], VARIANT one of " + ", ".join(VARIANTS))
+                        help="comma-separated: sgbm and/or PRESET[:VARIANT][@SCALE], VARIANT one of "
+                             + ", ".join(VARIANTS) + ", SCALE the network's input scale")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--precision", default="fp32", choices=["fp32", "fp16", "bf16"])
     parser.add_argument("--threads", type=int, default=0, help="torch and OpenCV threads (0: their defaults)")

@@ -20,6 +20,11 @@ def _pair(h=70, w=101, seed=0, shift=4):
     return left, np.roll(left, -shift, axis=1)
 
 
+def test_allocator_tuning_applies_once_on_glibc():
+    from casstereo_core.allocator import keep_freed_memory
+    assert keep_freed_memory() is True and keep_freed_memory() is True
+
+
 def test_presets_listed():
     assert "gwcnet_cas" in casstereo_core.presets() and "light_cas" in casstereo_core.presets()
 

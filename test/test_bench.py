@@ -9,13 +9,14 @@ from casstereo_core.imageio import read_image
 
 def test_bench_writes_table_json_and_plot(tmp_path, capsys):
     out = tmp_path / "bench"
-    assert main(["bench", "--sizes", "160x96", "--methods", "light_cas,light_cas:onnxruntime,sgbm,nope",
+    methods = "light_cas,light_cas:onnxruntime,light_cas@0.5,sgbm,nope"
+    assert main(["bench", "--sizes", "160x96", "--methods", methods,
                  "--repeats", "2", "--warmup", "0", "--accuracy-pairs", "1", "--threads", "2",
                  "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     report = json.loads((out / "bench.json").read_text())
     ok = {r["method"]: r for r in report["results"] if "error" not in r}
-    assert set(ok) == {"light_cas", "light_cas:onnxruntime", "sgbm"}
+    assert set(ok) == {"light_cas", "light_cas:onnxruntime", "light_cas@0.5", "sgbm"}
     assert ok["light_cas"]["peak_mb"] > ok["light_cas"]["inference_mb"] >= 0
     assert {"features", "stage1", "stage3", "total"} <= set(ok["light_cas"]["timings_ms"])
     assert {"network", "total"} <= set(ok["light_cas:onnxruntime"]["timings_ms"])
@@ -27,6 +28,7 @@ def test_bench_writes_table_json_and_plot(tmp_path, capsys):
     assert scores["nope"] is None and scores["sgbm"]["epe"] > 0
     assert abs(scores["light_cas"]["epe"] - scores["light_cas:onnxruntime"]["epe"]) < 0.05
     assert "| light_cas:onnxruntime |" in printed.split("Held-out synthetic accuracy")[1]
+    assert scores["light_cas@0.5"]["epe"] != scores["light_cas"]["epe"]  # the network ran at half size
     assert read_image(out / "bench.png").shape[2] == 3
 
 

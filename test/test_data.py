@@ -89,6 +89,15 @@ def test_scene_disparity_ranges_are_varied() -> None:
     assert min(peaks) < 0.35 * 64 and max(peaks) > 0.8 * 64
 
 
+def test_simple_scene_set_stays_in_half_the_range() -> None:
+    from casstereo_core.data import SCENE_SETS
+    simple = [render_pair(seed, 40, 80, 64.0, config=SCENE_SETS["simple"], augment=False).disparity.max()
+              for seed in range(40)]
+    assert max(simple) <= 0.5 * 64 + 1e-3
+    assert np.mean(simple) < np.mean([render_pair(seed, 40, 80, 64.0, augment=False).disparity.max()
+                                      for seed in range(40)])
+
+
 def test_right_view_matches_left_at_visible_pixels_only(clean_samples: list[StereoSample]) -> None:
     visible_errors, occluded_errors = [], []
     for s in clean_samples:

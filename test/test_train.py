@@ -39,6 +39,8 @@ def test_refuses_to_overwrite_and_checks_checkpoint(tmp_path, capsys):
     assert "exists: pass --resume" in capsys.readouterr().err
     assert _train(tmp_path, "--stop-after", "1", "--resume", "--lr", "0.5") == 2
     assert "has lr=0.001, this run asks for 0.5" in capsys.readouterr().err
+    assert _train(tmp_path, "--stop-after", "1", "--resume", "--scenes", "simple") == 2
+    assert "has scenes='full', this run asks for 'simple'" in capsys.readouterr().err
     ckpt = tmp_path / "checkpoint.pt"
     ckpt.write_bytes(ckpt.read_bytes()[:5000])
     assert _train(tmp_path, "--stop-after", "1", "--resume") == 2
