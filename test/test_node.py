@@ -164,12 +164,14 @@ def test_diagnostics_report_timings_rates_and_counts(node, rig, weights):
     assert status.hardware_id == "cpu"
     assert (values["device"], values["preset"], values["weights"]) == ("cpu", "light_cas", str(weights[0]))
     for section in ("decode", "preprocess", "features", "stage1", "stage2", "stage3", "postprocess",
-                    "inference", "encode", "total", "latency"):
+                    "inference", "encode", "total", "publish", "overhead", "latency"):
         for stat in ("last", "mean", "p95"):
             assert float(values[f"{section} {stat} (ms)"]) >= 0.0, section
     stages = sum(float(values[f"{s} mean (ms)"]) for s in ("features", "stage1", "stage2", "stage3"))
     assert 0.0 < stages <= float(values["inference mean (ms)"]) + 0.5
     assert float(values["inference mean (ms)"]) <= float(values["total mean (ms)"]) + 0.5
+    parts = sum(float(values[f"{s} mean (ms)"]) for s in ("decode", "encode", "publish"))
+    assert abs(float(values["overhead mean (ms)"]) - parts) < 0.5
     assert float(values["total mean (ms)"]) <= float(values["latency mean (ms)"]) < 2000.0
     for key in ("input rate left/image_rect (Hz)", "input rate right/camera_info (Hz)",
                 "synchronised rate (Hz)", "output rate (Hz)"):
@@ -310,6 +312,15 @@ def test_parameter_changes_at_runtime(node, rig, weights):
     rig.wait_status(lambda s: s.values["weights"] == str(weights[1]), 3.0, "the new weights")
     _, second = send(rig, good(sample))
     assert not np.allclose(image_to_array(first.image), image_to_array(second.image), equal_nan=True)
+
+    (result,) = rig.set_parameters({"backend": "tensorrt"})
+    assert not result.successful and "backend" in result.reason
+    (result,) = rig.set_parameters({"backend": "openvino"})
+    assert result.successful, result.reason
+    rig.wait_status(lambda s: s.values["backend"] == "openvino", 3.0, "the openvino backend")
+    _, exported = send(rig, good(sample))
+    assert np.nanmean(np.abs(image_to_array(exported.image) - image_to_array(second.image))) < 0.05
+    assert rig.set_parameters({"backend": "torch"})[0].successful
 
     results = rig.set_parameters({"scale": 0.5, "confidence_threshold": 0.9})
     assert all(r.successful for r in results), [r.reason for r in results]
