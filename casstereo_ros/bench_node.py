@@ -30,11 +30,10 @@ from casstereo_core.imageio import write_bytes_atomic
 from .diagnostics import TIMING_WINDOW
 from .params import BACKENDS
 from .pipeline import STREAMS
+from .sample_bags import BASELINE_M, FOCAL_FRACTION
 
 SECTIONS = ("decode", "encode", "publish", "overhead", "inference", "latency")
 OVERHEAD_BAR_MS = 10.0
-FOCAL_FRACTION = 0.8
-BASELINE_M = 0.12
 RESULT_TIMEOUT_S = 120.0
 
 
