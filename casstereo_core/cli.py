@@ -1,4 +1,4 @@
-"""The `casstereo` command line: infer, info, eval, train (the ROS-free subcommands)."""
+"""The `casstereo` command line: the ROS-free subcommands (infer, info, export, eval, train, bench, profile)."""
 from __future__ import annotations
 
 import argparse
@@ -112,7 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--preset", help="preset name (default: the shipped default)")
     export.set_defaults(func=cmd_export)
 
-    from . import bench, evaluate, train
+    from . import bench, evaluate, profile, train
     ev = sub.add_parser("eval", help="accuracy against ground truth, beside tuned SGBM")
     evaluate.add_arguments(ev)
     ev.set_defaults(func=evaluate.run)
@@ -122,6 +122,9 @@ def build_parser() -> argparse.ArgumentParser:
     be = sub.add_parser("bench", help="peak memory and latency of presets and SGBM against resolution")
     bench.add_arguments(be)
     be.set_defaults(func=bench.run)
+    pr = sub.add_parser("profile", help="GFLOP and time per network block (features, volumes, regularisation)")
+    profile.add_arguments(pr)
+    pr.set_defaults(func=profile.run)
     return parser
 
 

@@ -11,9 +11,25 @@ from .features import conv_bn
 PRIOR_GAIN = 10.0  # initial gain of the 2D aggregation's matching prior (cosine correlation in [-1, 1])
 
 
+class Conv3d(nn.Conv3d):
+    """nn.Conv3d that always takes oneDNN on the CPU.
+
+    PyTorch sends a batch-1 CPU input to its slow reference kernel when N*C*D*H <= 20480
+    (its heuristic ignores W), e.g. the 8-channel volume at 1/8 of 640x480: 41 ms instead
+    of ~10. Same parameters and results; export and other devices use the stock path.
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if (x.device.type != "cpu" or x.dtype != torch.float32 or not torch.backends.mkldnn.is_available()
+                or torch.onnx.is_in_onnx_export()):
+            return super().forward(x)
+        return torch.mkldnn_convolution(x, self.weight, self.bias, self.padding, self.stride,
+                                        self.dilation, self.groups)
+
+
 def conv3d_bn(cin: int, cout: int, stride: int = 1, relu: bool = True) -> nn.Sequential:
     """3x3x3 convolution, batch norm and optionally ReLU."""
-    layers: list[nn.Module] = [nn.Conv3d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm3d(cout)]
+    layers: list[nn.Module] = [Conv3d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm3d(cout)]
     if relu:
         layers.append(nn.ReLU(inplace=True))
     return nn.Sequential(*layers)
@@ -32,8 +48,8 @@ class Hourglass(nn.Module):
         self.down2 = nn.Sequential(conv3d_bn(2 * c, 4 * c, 2), conv3d_bn(4 * c, 4 * c))
         self.up2 = conv3d_bn(4 * c, 2 * c, relu=False)
         self.up1 = conv3d_bn(2 * c, c, relu=False)
-        self.skip1 = nn.Conv3d(2 * c, 2 * c, 1, bias=False)
-        self.skip0 = nn.Conv3d(c, c, 1, bias=False)
+        self.skip1 = Conv3d(2 * c, 2 * c, 1, bias=False)
+        self.skip0 = Conv3d(c, c, 1, bias=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x: B x c x D x H x W -> B x c x D x H x W."""
@@ -72,7 +88,7 @@ class CostRegularization(nn.Module):
         self.residual = nn.Sequential(conv3d_bn(channels, channels), conv3d_bn(channels, channels, relu=False))
         self.hourglasses = nn.ModuleList(Hourglass(channels) for _ in range(hourglasses))
         self.heads = nn.ModuleList(
-            nn.Sequential(conv3d_bn(channels, channels), nn.Conv3d(channels, 1, 3, 1, 1, bias=False))
+            nn.Sequential(conv3d_bn(channels, channels), Conv3d(channels, 1, 3, 1, 1, bias=False))
             for _ in range(max(hourglasses, 1)))
 
     def forward(self, volume: torch.Tensor, all_heads: bool = False) -> list[torch.Tensor]:

@@ -2,7 +2,8 @@
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
+
+NORM_EPS = 1e-12  # as F.normalize
 
 
 def groupwise_correlation(left: torch.Tensor, warped: torch.Tensor, groups: int) -> torch.Tensor:
@@ -22,7 +23,11 @@ def normalize_groups(features: torch.Tensor, groups: int) -> torch.Tensor:
     """L2-normalise each channel group, so group-wise correlation becomes cosine similarity.
     B x C x H x W -> B x C x H x W."""
     b, c, h, w = features.shape
-    return F.normalize(features.view(b, groups, c // groups, h, w), dim=2).view(b, c, h, w)
+    grouped = features.view(b, groups, c // groups, h, w)
+    # F.normalize reduces over a strided middle dimension, which PyTorch's CPU kernel does
+    # ~50x slower than this sum of squares (40 ms against 0.8 ms for 16 x 240 x 320).
+    norm = grouped.square().sum(dim=2, keepdim=True).sqrt().clamp_min(NORM_EPS)
+    return (grouped / norm).view(b, c, h, w)
 
 
 def concatenation(left: torch.Tensor, warped: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:

@@ -87,3 +87,20 @@ def test_four_stages_work():
     est = StereoEstimator.from_preset(parse_preset(raw))
     out = est.predict(*_pair(70, 90))
     assert len(out.stages) == 4 and "stage4" in out.timings_ms
+
+
+def test_conv3d_matches_stock_on_the_batch1_slow_path():
+    """regularization.Conv3d (oneDNN always) agrees with nn.Conv3d in value and gradient on a
+    batch-1 volume small enough for PyTorch's heuristic to pick its reference kernel."""
+    from casstereo_core.regularization import Conv3d
+
+    torch.manual_seed(0)
+    fast = Conv3d(8, 16, 3, 1, 1, bias=False)
+    stock = torch.nn.Conv3d(8, 16, 3, 1, 1, bias=False)
+    stock.load_state_dict(fast.state_dict())
+    volume = torch.rand(1, 8, 12, 15, 20, requires_grad=True)
+    ours, ref = fast(volume), stock(volume)
+    assert torch.allclose(ours, ref, atol=1e-5)
+    (grad_ours,) = torch.autograd.grad(ours.square().sum(), volume)
+    (grad_ref,) = torch.autograd.grad(ref.square().sum(), volume)
+    assert torch.allclose(grad_ours, grad_ref, atol=1e-4)

@@ -7,6 +7,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 import torch
 from safetensors.torch import load_file
 
@@ -53,10 +54,12 @@ def test_missing_checkpoint_on_resume(tmp_path, capsys):
     assert "none/checkpoint.pt does not exist" in capsys.readouterr().err
 
 
-def test_interrupt_saves_a_checkpoint(tmp_path):
+@pytest.mark.parametrize("sig, workers", [(signal.SIGINT, "0"), (signal.SIGTERM, "1")],
+                         ids=["SIGINT", "SIGTERM-with-a-loader-worker"])
+def test_interrupt_saves_a_checkpoint(tmp_path, sig, workers):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen([sys.executable, "-m", "casstereo_core.cli", "train", "--out", str(tmp_path), *SMALL,
-                             "--checkpoint-minutes", "0.02"],
+                             "--checkpoint-minutes", "0.02", "--workers", workers],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     while time.time() < deadline and not (tmp_path / "checkpoint.pt").exists():
@@ -64,7 +67,7 @@ def test_interrupt_saves_a_checkpoint(tmp_path):
         if proc.poll() is not None:
             break
     time.sleep(3)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err[-500:]
     assert "interrupted at step" in out
