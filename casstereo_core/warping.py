@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 
 
 def warp_right(right: torch.Tensor, disparity: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -23,6 +24,8 @@ def warp_right(right: torch.Tensor, disparity: torch.Tensor) -> tuple[torch.Tens
     x = torch.arange(w, device=right.device, dtype=disparity.dtype).view(1, 1, 1, w)
     source = x - disparity
     valid = (source >= 0) & (source <= w - 1)
+    if torch.onnx.is_in_onnx_export():
+        return _grid_sampled(right, source, valid)
     left_index = source.floor()
     weight = (source - left_index).unsqueeze(1)
     i0 = left_index.long().clamp(0, w - 1)
@@ -33,3 +36,18 @@ def warp_right(right: torch.Tensor, disparity: torch.Tensor) -> tuple[torch.Tens
     warped = torch.lerp(v0, v1, weight.to(right.dtype))
     valid = valid.unsqueeze(1)
     return warped * valid.to(warped.dtype), valid
+
+
+def _grid_sampled(right: torch.Tensor, source: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """warp_right as one GridSample on row centres: the exported graph's form (OpenVINO runs
+    it faster than gathers of broadcast indices; eager PyTorch runs the gathers faster).
+    source, valid: B x D x H x W."""
+    b, c, h, w = right.shape
+    d = source.shape[1]
+    gx = source * (2.0 / max(w - 1, 1)) - 1.0
+    rows = torch.arange(h, device=right.device, dtype=source.dtype) * (2.0 / max(h - 1, 1)) - 1.0
+    gy = rows.view(1, 1, h, 1).expand(b, d, h, w)
+    grid = torch.stack([gx, gy], dim=-1).reshape(b, d * h, w, 2)
+    warped = F.grid_sample(right, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
+    valid = valid.unsqueeze(1)
+    return warped.view(b, c, d, h, w) * valid.to(warped.dtype), valid

@@ -60,3 +60,17 @@ def test_shape_mismatch_is_named():
         assert "B x C x H x W" in str(exc) and "(1, 3, 4, 6)" in str(exc)
     else:
         raise AssertionError("no error")
+
+
+def test_exported_form_matches_the_eager_gathers():
+    """The GridSample form that ONNX export traces agrees with the eager gathers, borders
+    and out-of-image hypotheses included."""
+    from casstereo_core.warping import _grid_sampled
+    torch.manual_seed(0)
+    right = torch.rand(2, 5, 7, 13)
+    disparity = torch.rand(2, 3, 7, 13) * 18 - 2  # some beyond either border
+    warped, valid = warp_right(right, disparity)
+    source = torch.arange(13.0).view(1, 1, 1, 13) - disparity
+    exported, exported_valid = _grid_sampled(right, source, (source >= 0) & (source <= 12))
+    assert torch.equal(valid, exported_valid) and not bool(valid.all()) and bool(valid.any())
+    assert torch.allclose(warped, exported, atol=1e-5)
