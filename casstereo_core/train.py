@@ -1,11 +1,13 @@
 """`casstereo train`: multi-stage training on procedural scenes, resumable, time-boxed.
 
 Sample i of the run is rendered from seed ``base_seed + i``, so a resumed run sees exactly
-the samples an uninterrupted one would have seen.
+the samples an uninterrupted one would have seen. Validation and the run's
+model.safetensors use an exponential moving average of the weights (``--ema``).
 """
 from __future__ import annotations
 
 import argparse
+import copy
 import csv
 import json
 import math
@@ -23,6 +25,7 @@ from torch.utils.data import DataLoader, Sampler
 
 from .allocator import keep_freed_memory
 from .cascade import CascadeStereo, build_model
+from .ema import WeightEMA
 from .loss import cascade_loss, valid_mask
 from .presets import Preset, load_preset, preset_from_json
 from .progress import progress
@@ -93,6 +96,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--weight-decay", type=float, default=1e-4)
     parser.add_argument("--warmup", type=int, default=500)
     parser.add_argument("--clip", type=float, default=1.0)
+    parser.add_argument("--ema", type=float, default=0.999,
+                        help="decay of the weight average that is validated and shipped (0: the raw weights)")
     parser.add_argument("--seed", type=int, default=0, help="first sample's seed")
     parser.add_argument("--augment", action=argparse.BooleanOptionalAction, default=True,
                         help="camera effects and training augmentations (--no-augment: clean views, "
@@ -227,6 +232,12 @@ def run(args: argparse.Namespace) -> int:
         scheduler.load_state_dict(state["scheduler"])
         step, minutes_before = int(state["step"]), float(state["minutes"])
         history = json.loads(state.get("history", "[]"))
+    ema = WeightEMA(model, args.ema) if args.ema else None
+    if ema is not None and args.resume:
+        if "ema" in state:
+            ema.load_state_dict(state["ema"])
+        elif rank == 0:
+            print(f"{ckpt_path} holds no weight average; it starts from the resumed weights")
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
     model.train()
 
@@ -251,9 +262,16 @@ def run(args: argparse.Namespace) -> int:
         if rank:
             return
         minutes = minutes_before + (time.monotonic() - started) / 60.0
-        save_checkpoint(ckpt_path, {"recipe": vars(recipe), "preset": preset.to_json(), "step": step,
-                                    "minutes": minutes, "history": json.dumps(history), "model": model.state_dict(),
-                                    "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict()})
+        saved = {"recipe": vars(recipe), "preset": preset.to_json(), "step": step, "minutes": minutes,
+                 "history": json.dumps(history), "model": model.state_dict(),
+                 "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict()}
+        if ema is not None:
+            saved["ema"] = ema.state_dict()
+        save_checkpoint(ckpt_path, saved)
+        shipped = model
+        if ema is not None:
+            shipped = copy.deepcopy(model)
+            shipped.load_state_dict(ema.state)
         row = {"step": step, "samples": step * recipe.batch, "minutes": f"{minutes:.2f}",
                "lr": f"{scheduler.get_last_lr()[0]:.3e}", "loss": f"{avg['loss']:.4f}",
                "epe": f"{avg['epe']:.3f}", "bad2": f"{avg['bad2']:.2f}", "val_epe": "", "val_bad2": ""}
@@ -261,16 +279,16 @@ def run(args: argparse.Namespace) -> int:
                                  "loss": "smooth-L1, stage weights " + str(list(preset.loss_weights)),
                                  "data": f"casstereo_core.data procedural scenes ({args.scenes})"},
                       "steps": step, "samples": step * recipe.batch, "train_minutes": round(minutes, 1),
-                      "hardware": hardware(device)}
+                      "hardware": hardware(device), "weights": f"EMA, decay {ema.decay}" if ema else "raw"}
         if history:
             provenance["history"] = history
             provenance["total_train_minutes"] = round(minutes + sum(h["train_minutes"] for h in history), 1)
         if val and val_pairs:
-            val_epe, val_bad2 = validate(model, val_pairs, device)
+            val_epe, val_bad2 = validate(shipped, val_pairs, device)
             row.update(val_epe=f"{val_epe:.3f}", val_bad2=f"{val_bad2:.2f}")
             provenance["validation"] = {"heldout_pairs": len(val_pairs), "epe": round(val_epe, 3),
                                         "bad2": round(val_bad2, 2)}
-        save_weights(out / "model.safetensors", model.state_dict(), preset, provenance)
+        save_weights(out / "model.safetensors", shipped.state_dict(), preset, provenance)
         log.writerow(row)
         log_file.flush()
 
@@ -299,6 +317,8 @@ def run(args: argparse.Namespace) -> int:
             torch.nn.utils.clip_grad_norm_(model.parameters(), args.clip)
             optimizer.step()
             scheduler.step()
+            if ema is not None:
+                ema.update(model)
             step += 1
             with torch.no_grad():
                 mask = valid_mask(gt, preset.max_disparity)

@@ -89,3 +89,30 @@ def test_init_starts_a_new_run_from_weights_and_keeps_history(tmp_path, capsys):
     assert "pass one of them" in capsys.readouterr().err
     assert _train(tmp_path / "d", "--init", str(first), "--preset", "gwcnet") == 2
     assert "differs from the run's 'gwcnet'" in capsys.readouterr().err
+
+
+def test_weight_average_is_validated_shipped_and_resumed(tmp_path):
+    """With --ema the run ships the average, not the raw weights; resume restores the average
+    exactly; --ema 0 ships the raw weights."""
+    assert _train(tmp_path / "a", "--stop-after", "4", "--ema", "0.5") == 0
+    assert _train(tmp_path / "b", "--stop-after", "2", "--ema", "0.5") == 0
+    assert _train(tmp_path / "b", "--stop-after", "2", "--ema", "0.5", "--resume") == 0
+    shipped_a = load_file(str(tmp_path / "a" / "model.safetensors"))
+    shipped_b = load_file(str(tmp_path / "b" / "model.safetensors"))
+    raw = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=True)
+    assert raw["ema"]["updates"] == 4
+    assert all(torch.allclose(shipped_a[k], shipped_b[k], atol=1e-6) for k in shipped_a)
+    assert all(torch.equal(shipped_a[k], raw["ema"]["weights"][k]) for k in shipped_a)
+    floating = [k for k in shipped_a if shipped_a[k].is_floating_point() and "running" not in k]
+    assert any(not torch.allclose(shipped_a[k], raw["model"][k]) for k in floating)
+    assert _train(tmp_path / "c", "--stop-after", "2", "--ema", "0") == 0
+    raw_c = torch.load(tmp_path / "c" / "checkpoint.pt", weights_only=True)
+    shipped_c = load_file(str(tmp_path / "c" / "model.safetensors"))
+    assert "ema" not in raw_c and all(torch.equal(shipped_c[k], raw_c["model"][k]) for k in shipped_c)
+
+
+def test_weight_average_starts_from_a_checkpoint_without_one(tmp_path, capsys):
+    assert _train(tmp_path, "--stop-after", "1", "--ema", "0") == 0
+    assert _train(tmp_path, "--stop-after", "1", "--resume") == 0
+    assert "holds no weight average; it starts from the resumed weights" in capsys.readouterr().out
+    assert torch.load(tmp_path / "checkpoint.pt", weights_only=True)["ema"]["updates"] == 1
