@@ -66,7 +66,7 @@ class StereoParams:
         bounds=(0.0, 10.0))
     queue_size: int = _param(5, "messages kept per input stream while waiting for a match",
                              bounds=(1, 100))
-    torch_threads: int = _param(0, "PyTorch CPU threads; 0: PyTorch's default", bounds=(0, 256))
+    torch_threads: int = _param(0, "CPU threads of PyTorch (and of the ONNX backends, set when they load); 0: PyTorch's default", bounds=(0, 256))
     max_image_pixels: int = _param(3840 * 2160, "larger input images are rejected (too_large)",
                                    bounds=(1024, 1 << 28))
 
@@ -98,8 +98,10 @@ class StereoParams:
 
     def model_changed(self, other: StereoParams) -> bool:
         """Whether going from self to other needs a new network (weights, preset, device,
-        precision, backend)."""
-        return any(getattr(self, n) != getattr(other, n) for n in MODEL_PARAMS)
+        precision, backend; and torch_threads for the ONNX backends, which read it at load)."""
+        if any(getattr(self, n) != getattr(other, n) for n in MODEL_PARAMS):
+            return True
+        return other.backend != "torch" and self.torch_threads != other.torch_threads
 
     def sync_changed(self, other: StereoParams) -> bool:
         return any(getattr(self, n) != getattr(other, n) for n in SYNC_PARAMS)

@@ -91,7 +91,8 @@ def enabled_outputs(params: StereoParams) -> dict[str, type]:
 def load_estimator(params: StereoParams) -> StereoEstimator:
     """The network the params ask for: ``weights`` (or the preset's shipped weights when it is
     empty) on ``device`` at ``precision``, run by ``backend``. Raises WeightsError / ValueError
-    naming the problem."""
+    naming the problem. The ONNX backends take ``torch_threads`` now, when they load."""
+    set_torch_threads(params.torch_threads)
     return StereoEstimator.from_pretrained(weights=params.weights or None, preset=params.preset,
                                            device=params.device, precision=params.precision,
                                            backend=params.backend)

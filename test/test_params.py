@@ -57,6 +57,10 @@ def test_model_and_sync_changes_are_told_apart():
     base = StereoParams()
     assert base.model_changed(base.replace(weights="/w.safetensors"))
     assert not base.model_changed(base.replace(scale=0.5))
+    # the ONNX backends take their threads at load, so a thread change reloads them; torch's does not
+    assert not base.model_changed(base.replace(torch_threads=1))
+    onnx = base.replace(backend="openvino")
+    assert onnx.model_changed(onnx.replace(torch_threads=1))
     assert base.sync_changed(base.replace(approximate_sync=True))
     assert not base.sync_changed(base.replace(publish_points=True))
 
