@@ -38,7 +38,7 @@ ACCURACY_SIZE = (256, 512)
 MIN_RISE_MB = 16.0  # a smaller memory rise (SGBM's) makes no meaningful denominator
 
 
-def _size(text: str) -> tuple[int, int]:
+def parse_size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
@@ -46,7 +46,7 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def _pair(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+def sample_pair(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     from .data import render_pair
     sample = render_pair(7, height, width, min(192.0, 0.3 * width), augment=False)
     return sample.left, sample.right
@@ -93,7 +93,7 @@ def measure(method: str, width: int, height: int, device: str, precision: str, w
     """One configuration in this process: timings (median, p95 per section) and memory
     (peak RSS, and its rise above the RSS once model and images are loaded; CUDA: max allocated)."""
     import torch
-    left, right = _pair(width, height)
+    left, right = sample_pair(width, height)
     runner = make_runner(method, device, precision)
     cuda = device.startswith("cuda")
     rss_loaded = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -241,7 +241,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from .train import hardware
-    sizes = [_size(s) for s in args.sizes.split(",")]
+    sizes = [parse_size(s) for s in args.sizes.split(",")]
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     scored = methods if args.accuracy_pairs > 0 else []
     results: list[dict[str, Any]] = []
@@ -284,7 +284,7 @@ def _one(argv: list[str]) -> int:
         cv2.setNumThreads(args.threads)
     start = time.perf_counter()
     if args.measure:
-        width, height = _size(args.measure[1])
+        width, height = parse_size(args.measure[1])
         result = measure(args.measure[0], width, height, args.device, args.precision, args.warmup, args.repeats)
     else:
         result = {"method": args.accuracy[0],

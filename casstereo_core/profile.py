@@ -2,10 +2,12 @@
 
 Blocks: the feature pyramid, then per stage the cost volume (warping and correlation, with
 hypotheses and regression), the regularisation and the convex upsampler; "other" is the
-rest (confidence, glue). GFLOP come from PyTorch's FLOP counter (2 per multiply-add of convolutions and matrix
-products: warping, correlation and soft-argmin count as none);
-torch times from forward hooks (median of the repeats); OpenVINO times from its per-node
-performance counters on the exported graph, assigned to blocks by node name.
+rest (confidence, glue, and OpenVINO nodes whose names lost their module path). GFLOP come
+from PyTorch's FLOP counter: 2 per multiply-add of convolutions and matrix products, so
+warping, correlation and soft-argmin count as none. Torch times come from forward hooks,
+OpenVINO's from its per-node performance counters on the exported graph; both are medians
+over the repeats. The network has the preset's shipped weights where there are some
+(speed does not depend on them).
 """
 from __future__ import annotations
 
@@ -57,7 +59,7 @@ def _split(stage_total: float, regularization: float, upsampler: float, k: int) 
 
 
 def flops(model: CascadeStereo, left: torch.Tensor, right: torch.Tensor) -> dict[str, float]:
-    """GFLOP per block of one forward pass."""
+    """GFLOP per block of one forward pass; left, right: 1 x 3 x H x W in [0, 1]."""
     from torch.utils.flop_counter import FlopCounterMode
 
     _count_mkldnn_convolutions()
@@ -92,7 +94,8 @@ def openvino_block(node_name: str) -> str:
 
 
 def torch_times(model: CascadeStereo, left: torch.Tensor, right: torch.Tensor, repeats: int) -> dict[str, float]:
-    """Median milliseconds per block over ``repeats`` forward passes (after one warm-up)."""
+    """Median milliseconds per block over ``repeats`` forward passes (after one warm-up);
+    left, right: 1 x 3 x H x W in [0, 1]."""
     spent: dict[str, float] = defaultdict(float)
     starts: dict[int, float] = {}
     hooks = []
@@ -181,14 +184,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Profile the preset at the size on each backend; print and write the table."""
     from .allocator import keep_freed_memory
-    from .bench import _pair, _size
+    from .bench import parse_size, sample_pair
 
-    width, height = _size(args.size)
+    width, height = parse_size(args.size)
     backends = [b.strip() for b in args.backends.split(",") if b.strip()]
     unknown = [b for b in backends if b not in BACKENDS]
     if unknown or not backends:
-        raise ValueError(f"unknown backend {unknown[0] if unknown else ''!r}; use {', '.join(BACKENDS)}")
+        raise ValueError(f"unknown backend {(unknown or [''])[0]!r}; use {', '.join(BACKENDS)}")
     if args.threads:
         torch.set_num_threads(args.threads)
     keep_freed_memory()
@@ -199,7 +203,7 @@ def run(args: argparse.Namespace) -> int:
         load_into(model, read_weights(path)[0], str(path))
     m = preset.input_multiple
     h, w = -(-height // m) * m, -(-width // m) * m
-    pair = _pair(w, h)
+    pair = sample_pair(w, h)
     left, right = (torch.from_numpy(v).permute(2, 0, 1)[None].float().div(255).contiguous() for v in pair)
     gflop = flops(model, left, right)
     times: dict[str, dict[str, float]] = {}
