@@ -104,3 +104,22 @@ def test_conv3d_matches_stock_on_the_batch1_slow_path():
     (grad_ours,) = torch.autograd.grad(ours.square().sum(), volume)
     (grad_ref,) = torch.autograd.grad(ref.square().sum(), volume)
     assert torch.allclose(grad_ours, grad_ref, atol=1e-4)
+
+
+def test_window_coverage_counts_each_stage():
+    """The first stage's planes span the whole range, so it covers every valid pixel; an
+    infinite tolerance covers all and a negative infinite one none, at every stage."""
+    from casstereo_core.coverage import StageCoverage
+    from casstereo_core.data import heldout_set
+    model = build_model(load_preset("light_cas")).eval()
+    sample = heldout_set(1, 64, 128, 192.0)[0]
+    rows = {}
+    for tolerance in (2.0, float("inf"), float("-inf")):
+        counts = StageCoverage()
+        counts.add(model, sample.left, sample.right, sample.disparity, 192.0, tolerance)
+        rows[tolerance] = counts.rows()
+        gt = np.nan_to_num(sample.disparity)
+        assert counts.valid == int(((gt > 0) & (gt < 192.0)).sum())
+    assert [r[0] for r in rows[2.0]] == [1, 2, 3]
+    assert rows[2.0][0][1] == 100.0 and all(0.0 <= r[2] <= 100.0 for r in rows[2.0])
+    assert all(r[1] == 100.0 for r in rows[float("inf")]) and all(r[1] == 0.0 for r in rows[float("-inf")])

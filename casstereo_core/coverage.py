@@ -1,0 +1,54 @@
+"""Hypothesis-window coverage: how often each cascade stage's search range holds the truth.
+
+A refining stage regresses a convex combination of its own hypotheses, so where the ground
+truth lies outside its window (further than the tolerance beyond either end), that stage
+cannot get the pixel right, however good its matching. Coverage per stage next to each
+stage's bad-2 tells whether errors come from a stage's matching or from the window the
+stage before it placed.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .cascade import CascadeStereo
+
+
+@dataclass
+class StageCoverage:
+    """Counts over valid pixels per stage: inside the window (within tolerance), bad-2."""
+
+    valid: int = 0
+    inside: list[int] = field(default_factory=list)
+    bad2: list[int] = field(default_factory=list)
+
+    def add(self, model: CascadeStereo, left: np.ndarray, right: np.ndarray, gt: np.ndarray,
+            max_disparity: float, tolerance: float = 2.0) -> None:
+        """One pair: left, right H x W x 3 uint8 (H, W multiples of the input multiple),
+        gt H x W float (NaN or <= 0: invalid)."""
+        def tensor(image: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(image).permute(2, 0, 1)[None].float().div(255.0)
+
+        truth = torch.from_numpy(np.nan_to_num(gt.astype(np.float32), nan=-1.0))[None, None]
+        valid = (truth > 0) & (truth < max_disparity)
+        with torch.inference_mode():
+            out = model(tensor(left), tensor(right), max_disparity)
+        if not self.inside:
+            self.inside, self.bad2 = [0] * len(out.stages), [0] * len(out.stages)
+        self.valid += int(valid.sum())
+        for k, stage in enumerate(out.stages):
+            factor = truth.shape[-1] // stage.hypotheses.shape[-1]
+            low = F.interpolate(stage.hypotheses[:, :1], scale_factor=factor, mode="nearest")
+            high = F.interpolate(stage.hypotheses[:, -1:], scale_factor=factor, mode="nearest")
+            inside = (truth >= low - tolerance) & (truth <= high + tolerance) & valid
+            self.inside[k] += int(inside.sum())
+            self.bad2[k] += int(((stage.full - truth).abs() > 2.0)[valid].sum())
+
+    def rows(self) -> list[tuple[int, float, float]]:
+        """(stage, coverage %, bad-2 %) per stage."""
+        total = max(self.valid, 1)
+        return [(k + 1, 100.0 * i / total, 100.0 * b / total)
+                for k, (i, b) in enumerate(zip(self.inside, self.bad2))]
