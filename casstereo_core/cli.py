@@ -81,7 +81,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     if not out.parent.is_dir():
         raise CliError(f"output folder {out.parent} does not exist")
     estimator = StereoEstimator.from_pretrained(weights=args.weights, preset=args.preset)
-    metadata = {"weights": str(estimator.source), **estimator.metadata}
+    metadata = {**estimator.metadata, "weights": str(estimator.source)}
     metadata.pop("preset", None)
     export_onnx(estimator.model, out, metadata)
     print(f"wrote {out} (preset {estimator.preset.name}; inputs left, right: 1x3xHxW float in [0, 1], "

@@ -288,7 +288,8 @@ def run(args: argparse.Namespace) -> int:
                                  "loss": "smooth-L1, stage weights " + str(list(preset.loss_weights)),
                                  "data": f"casstereo_core.data procedural scenes ({args.scenes})"},
                       "steps": step, "samples": step * recipe.batch, "train_minutes": round(minutes, 1),
-                      "hardware": hardware(device), "weights": f"EMA, decay {ema.decay}" if ema else "raw"}
+                      "hardware": hardware(device),
+                      "weight_average": f"EMA, decay {ema.decay}" if ema else "none"}
         if history:
             provenance["history"] = history
             provenance["total_train_minutes"] = round(minutes + sum(h["train_minutes"] for h in history), 1)

@@ -103,6 +103,8 @@ def test_weight_average_is_validated_shipped_and_resumed(tmp_path):
     assert raw["ema"]["updates"] == 4
     assert all(torch.allclose(shipped_a[k], shipped_b[k], atol=1e-6) for k in shipped_a)
     assert all(torch.equal(shipped_a[k], raw["ema"]["weights"][k]) for k in shipped_a)
+    from casstereo_core.weights import read_weights
+    assert read_weights(tmp_path / "a" / "model.safetensors")[2]["weight_average"] == "EMA, decay 0.5"
     floating = [k for k in shipped_a if shipped_a[k].is_floating_point() and "running" not in k]
     assert any(not torch.allclose(shipped_a[k], raw["model"][k]) for k in floating)
     assert _train(tmp_path / "c", "--stop-after", "2", "--ema", "0") == 0
