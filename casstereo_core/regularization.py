@@ -16,7 +16,8 @@ class Conv3d(nn.Conv3d):
 
     PyTorch sends a batch-1 CPU input to its slow reference kernel when N*C*D*H <= 20480
     (its heuristic ignores W), e.g. the 8-channel volume at 1/8 of 640x480: 41 ms instead
-    of ~10. Same parameters and results; export and other devices use the stock path.
+    of ~10. Same parameters, results equal to rounding; export and other devices take the
+    stock path.
     """
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
