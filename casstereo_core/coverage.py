@@ -15,6 +15,9 @@ import torch
 import torch.nn.functional as F
 
 from .cascade import CascadeStereo
+from .estimator import to_tensor
+
+CPU = torch.device("cpu")
 
 
 @dataclass
@@ -29,13 +32,10 @@ class StageCoverage:
             max_disparity: float, tolerance: float = 2.0) -> None:
         """One pair: left, right H x W x 3 uint8 (H, W multiples of the input multiple),
         gt H x W float (NaN or <= 0: invalid)."""
-        def tensor(image: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(image).permute(2, 0, 1)[None].float().div(255.0)
-
         truth = torch.from_numpy(np.nan_to_num(gt.astype(np.float32), nan=-1.0))[None, None]
         valid = (truth > 0) & (truth < max_disparity)
         with torch.inference_mode():
-            out = model(tensor(left), tensor(right), max_disparity)
+            out = model(to_tensor(left, CPU), to_tensor(right, CPU), max_disparity)
         if not self.inside:
             self.inside, self.bad2 = [0] * len(out.stages), [0] * len(out.stages)
         self.valid += int(valid.sum())

@@ -187,6 +187,7 @@ def run(args: argparse.Namespace) -> int:
     """Profile the preset at the size on each backend; print and write the table."""
     from .allocator import keep_freed_memory
     from .bench import parse_size, sample_pair
+    from .estimator import to_tensor
 
     width, height = parse_size(args.size)
     backends = [b.strip() for b in args.backends.split(",") if b.strip()]
@@ -204,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
     m = preset.input_multiple
     h, w = -(-height // m) * m, -(-width // m) * m
     pair = sample_pair(w, h)
-    left, right = (torch.from_numpy(v).permute(2, 0, 1)[None].float().div(255).contiguous() for v in pair)
+    left, right = (to_tensor(view, torch.device("cpu")) for view in pair)
     gflop = flops(model, left, right)
     times: dict[str, dict[str, float]] = {}
     for backend in backends:
