@@ -8,7 +8,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from .features import FeaturePyramid, LightBackbone, ResNetBackbone
-from .hypotheses import local_spread, residual_hypotheses, uniform_hypotheses, volume_hypotheses
+from .fused_correlation import shifted_correlation, window_taps, windowed_correlation
+from .hypotheses import (local_spread, residual_hypotheses, uniform_hypotheses, uniform_volume_planes,
+                         volume_hypotheses)
 from .presets import Preset, StageSpec
 from .regression import confidence, soft_argmin
 from .regularization import CostAggregation2D, CostRegularization
@@ -58,25 +60,56 @@ class CascadeStage(nn.Module):
                                                      spec.hourglasses)
         self.upsampler = ConvexUpsampler(spec.channels, spec.stride)
 
-    def cost_volume(self, left: tuple[torch.Tensor, torch.Tensor | None],
-                    right: tuple[torch.Tensor, torch.Tensor | None], planes: torch.Tensor) -> torch.Tensor:
-        """Features per view (B x C x h x w, concat B x Cc x h x w) and volume planes
-        B x Dv x h x w in this stage's pixels -> volume B x (G + 2Cc) x Dv x h x w.
+    def window_taps(self, planes: torch.Tensor) -> int:
+        """Taps for ``windowed_correlation`` of these per-pixel volume planes (B x Dv x h x w,
+        this stage's pixels); 0 where warping every plane costs less. Windows without neighbour
+        spread have a fixed width; spread ones are measured (not in an exported graph)."""
+        spec = self.spec
+        if not spec.groups:
+            return 0
+        if not spec.spread:
+            span = (spec.volume_planes - 1) * spec.upsample_planes * spec.interval / spec.stride
+        elif torch.onnx.is_in_onnx_export():
+            return 0
+        else:
+            span = float((planes.amax(dim=1) - planes.amin(dim=1)).max())
+        taps = window_taps(span)
+        # Per plane, warping gathers 2 x C channels; the taps gather C each, then 2 x G per plane.
+        warped = 2 * spec.volume_planes * spec.channels
+        return taps if taps * spec.channels + 2 * spec.volume_planes * spec.groups < warped else 0
 
-        Built one plane at a time, so the warped right features (C channels per plane) never
-        exist for all planes at once.
+    def cost_volume(self, left: tuple[torch.Tensor, torch.Tensor | None],
+                    right: tuple[torch.Tensor, torch.Tensor | None], planes: torch.Tensor,
+                    uniform: list[float] | None) -> torch.Tensor:
+        """Features per view (B x C x h x w, concat B x Cc x h x w) and volume planes
+        B x Dv x h x w in this stage's pixels (``uniform``: the same Dv planes as numbers, when
+        they do not vary per pixel) -> volume B x (G + 2Cc) x Dv x h x w.
+
+        Correlation is fused with the warping where the planes allow it (uniform planes, or
+        windows narrow enough, see ``window_taps``); otherwise, and for the concatenated
+        features, the volume is built one plane at a time, so the warped right features (C
+        channels per plane) never exist for all planes at once.
         """
         spec = self.spec
         if spec.correlation == "cosine":
             left = (normalize_groups(left[0], spec.groups), left[1])
             right = (normalize_groups(right[0], spec.groups), right[1])
-        sources = ([right[0]] if spec.groups else []) + ([right[1]] if spec.concat else [])
+        b, _, h, w = right[0].shape
+        volume = right[0].new_empty(b, spec.volume_channels, planes.shape[1], h, w)
+        taps = 0 if uniform is not None else self.window_taps(planes)
+        fused = spec.groups > 0 and (uniform is not None or taps > 0)
+        if fused and uniform is not None:
+            volume[:, :spec.groups] = shifted_correlation(left[0], right[0], uniform, spec.groups)
+        elif fused:
+            volume[:, :spec.groups] = windowed_correlation(left[0], right[0], planes, spec.groups, taps)
+        warped_groups = spec.groups > 0 and not fused
+        sources = ([right[0]] if warped_groups else []) + ([right[1]] if spec.concat else [])
+        if not sources:
+            return volume
         source = torch.cat(sources, dim=1) if len(sources) > 1 else sources[0]
-        b, _, h, w = source.shape
-        volume = source.new_empty(b, spec.volume_channels, planes.shape[1], h, w)
         for d in range(planes.shape[1]):
             warped, valid = warp_right(source, planes[:, d:d + 1])
-            if spec.groups:
+            if warped_groups:
                 volume[:, :spec.groups, d:d + 1] = groupwise_correlation(left[0], warped[:, :spec.channels],
                                                                          spec.groups)
             if spec.concat:
@@ -84,17 +117,22 @@ class CascadeStage(nn.Module):
         return volume
 
     def forward(self, left: tuple[torch.Tensor, torch.Tensor | None],
-                right: tuple[torch.Tensor, torch.Tensor | None], hypotheses: torch.Tensor,
+                right: tuple[torch.Tensor, torch.Tensor | None], hypotheses: torch.Tensor | None,
                 max_disparity: float | torch.Tensor, all_heads: bool = False) -> StageOutput:
-        """hypotheses: B x D x h x w in full-resolution pixels; planes beyond
-        ``max_disparity`` get no probability."""
+        """hypotheses: B x D x h x w in full-resolution pixels, or None for the uniform planes
+        0, I, ..., (D-1)I (a first stage); planes beyond ``max_disparity`` get no probability."""
         spec = self.spec
+        uniform = None
+        if hypotheses is None:
+            hypotheses = uniform_hypotheses(spec.planes, spec.interval, left[0])
+            uniform = [p / spec.stride for p in uniform_volume_planes(spec.planes, spec.interval,
+                                                                      spec.upsample_planes)]
         b, d, h, w = hypotheses.shape
         if d != spec.planes or left[0].shape[-2:] != (h, w):
             raise ValueError(f"stage expects {spec.planes} hypotheses at the features' size "
                              f"{tuple(left[0].shape[-2:])}, got {tuple(hypotheses.shape)}")
         planes = volume_hypotheses(hypotheses, spec.upsample_planes) / spec.stride
-        volume = self.cost_volume(left, right, planes)
+        volume = self.cost_volume(left, right, planes, uniform)
         if spec.aggregation == "2d":
             scores = self.regularization(volume, left[0], all_heads)
         else:
@@ -152,7 +190,7 @@ class CascadeStereo(nn.Module):
                 lf = (feat[:batch], None if concat is None else concat[:batch])
                 rf = (feat[batch:], None if concat is None else concat[batch:])
                 if k == 0:
-                    hypotheses = uniform_hypotheses(spec.planes, spec.interval, feat[:batch])
+                    hypotheses = None
                 else:
                     center = F.avg_pool2d(outputs[-1].full.detach(), spec.stride)
                     spread = local_spread(center) if spec.spread else None

@@ -20,6 +20,12 @@ def uniform_hypotheses(num_planes: int, interval: float, like: torch.Tensor) -> 
     return planes.view(1, num_planes, 1, 1).expand(b, num_planes, h, w)
 
 
+def uniform_volume_planes(num_planes: int, interval: float, planes_per_volume_plane: int) -> list[float]:
+    """The volume planes ``volume_hypotheses`` makes of ``uniform_hypotheses``, as numbers."""
+    f = planes_per_volume_plane
+    return [interval * (j * f + (f - 1) / 2) for j in range(num_planes // f)]
+
+
 def local_spread(disparity: torch.Tensor) -> torch.Tensor:
     """Max minus min of each pixel's 3x3 neighbourhood. B x 1 x H x W -> B x 1 x H x W."""
     upper = F.max_pool2d(disparity, 3, stride=1, padding=1)

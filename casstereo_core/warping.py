@@ -5,6 +5,14 @@ import torch
 import torch.nn.functional as F
 
 
+def sources(disparity: torch.Tensor, width: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Right-view columns ``x - d`` of every hypothesis, and whether they lie inside the image.
+    disparity: B x D x H x W -> (source, valid), both B x D x H x W."""
+    x = torch.arange(width, device=disparity.device, dtype=disparity.dtype).view(1, 1, 1, width)
+    source = x - disparity
+    return source, (source >= 0) & (source <= width - 1)
+
+
 def warp_right(right: torch.Tensor, disparity: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Sample right features at ``x_r = x_l - d`` for every hypothesis, bilinearly along x.
 
@@ -21,9 +29,7 @@ def warp_right(right: torch.Tensor, disparity: torch.Tensor) -> tuple[torch.Tens
             f"B, H, W; got {tuple(right.shape)} and {tuple(disparity.shape)}")
     b, c, h, w = right.shape
     d = disparity.shape[1]
-    x = torch.arange(w, device=right.device, dtype=disparity.dtype).view(1, 1, 1, w)
-    source = x - disparity
-    valid = (source >= 0) & (source <= w - 1)
+    source, valid = sources(disparity, w)
     if torch.onnx.is_in_onnx_export():
         return _grid_sampled(right, source, valid)
     left_index = source.floor()

@@ -1,0 +1,89 @@
+"""Group-wise correlation with the right view warped, without warping every channel.
+
+Linear interpolation along x commutes with correlation: correlating the left features with a
+right view sampled at ``x - d`` (bilinearly between the integer taps ``floor(x - d)`` and the
+next) equals interpolating, with the same weight, the correlations at those two integer taps.
+Correlations have G channels where features have C, so the per-plane work shrinks by C / G,
+and taps shared by neighbouring planes are correlated once. Both functions equal
+``groupwise_correlation(left, warp_right(right, planes)[0], groups)`` up to rounding, in value
+and gradient.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+
+from .warping import sources
+
+
+def _group_mean(product: torch.Tensor, groups: int) -> torch.Tensor:
+    """B x C x H x W -> B x G x H x W, the mean over each channel group."""
+    b, c, h, w = product.shape
+    if c % groups:
+        raise ValueError(f"group-wise correlation: {c} channels do not split into {groups} groups")
+    return product.view(b, groups, c // groups, h, w).mean(dim=2)
+
+
+def shifted_correlation(left: torch.Tensor, right: torch.Tensor, planes: Sequence[float],
+                        groups: int) -> torch.Tensor:
+    """Correlation volume for planes that are the same at every pixel (a first stage).
+
+    Each integer shift k is a slice, ``left[x] * right[x - k]``, so nothing is gathered; plane
+    ``p`` interpolates shifts ``ceil(p)`` and ``ceil(p) - 1`` and is zero where ``x < p``.
+    left, right: B x C x H x W; planes: D disparities >= 0 in these pixels, ascending.
+    Returns B x G x D x H x W.
+    """
+    b, _, h, w = left.shape
+    shifts: dict[int, torch.Tensor] = {}
+
+    def at_shift(k: int) -> torch.Tensor:  # B x G x H x (w - k), columns k .. w-1
+        if k not in shifts:
+            shifts[k] = _group_mean(left[..., k:] * right[..., :w - k], groups)
+        return shifts[k]
+
+    volume = []
+    for p in planes:
+        near = math.ceil(p)
+        if near >= w:
+            volume.append(left.new_zeros(b, groups, h, w))
+            continue
+        frac = near - p
+        plane = at_shift(near) if frac == 0 else torch.lerp(at_shift(near), at_shift(near - 1)[..., 1:], frac)
+        volume.append(F.pad(plane, (near, 0)))
+        for k in [k for k in shifts if k < near - 1]:
+            del shifts[k]
+    return torch.stack(volume, dim=2)
+
+
+def window_taps(span: float) -> int:
+    """Integer taps that cover every window of hypotheses at most ``span`` pixels wide (in the
+    stage's pixels), with one to spare for rounding."""
+    return math.ceil(span + 1e-3) + 2
+
+
+def windowed_correlation(left: torch.Tensor, right: torch.Tensor, planes: torch.Tensor, groups: int,
+                         taps: int) -> torch.Tensor:
+    """Correlation volume for per-pixel windows (a refining stage) that span less than
+    ``taps - 1`` pixels (see ``window_taps``).
+
+    The right features are gathered at ``taps`` consecutive integer taps from each pixel's
+    lowest source column, each tap correlated once; every plane then interpolates two of those
+    G-channel correlations.
+    left, right: B x C x H x W; planes: B x D x H x W in these pixels. Returns B x G x D x H x W.
+    """
+    b, c, h, w = right.shape
+    source, valid = sources(planes, w)
+    floor = source.floor()
+    lowest = floor.amin(dim=1, keepdim=True)
+    correlations = []
+    for t in range(taps):
+        column = (lowest + t).clamp(0, w - 1).long().expand(b, c, h, w)
+        correlations.append(_group_mean(left * torch.gather(right, 3, column), groups))
+    stacked = torch.stack(correlations, dim=2)
+    offset = (floor - lowest).long().clamp(max=taps - 2).unsqueeze(1).expand(b, groups, -1, h, w)
+    near = torch.gather(stacked, 2, offset)
+    far = torch.gather(stacked, 2, offset + 1)
+    return torch.lerp(near, far, (source - floor).unsqueeze(1)) * valid.unsqueeze(1).to(near.dtype)

@@ -1,0 +1,99 @@
+"""Fused warping + correlation equals warping every plane, then correlating."""
+import math
+
+import pytest
+import torch
+
+from casstereo_core.cascade import CascadeStage
+from casstereo_core.fused_correlation import shifted_correlation, window_taps, windowed_correlation
+from casstereo_core.hypotheses import residual_hypotheses, volume_hypotheses
+from casstereo_core.presets import load_preset
+from casstereo_core.volumes import groupwise_correlation, normalize_groups
+from casstereo_core.warping import warp_right
+
+
+def _features(seed, shape=(2, 8, 5, 37)):
+    g = torch.Generator().manual_seed(seed)
+    left = torch.randn(*shape, generator=g, dtype=torch.float64).requires_grad_()
+    right = torch.randn(*shape, generator=g, dtype=torch.float64).requires_grad_()
+    return left, right
+
+
+def _reference(left, right, planes, groups):
+    return groupwise_correlation(left, warp_right(right, planes)[0], groups)
+
+
+def _same_value_and_gradient(fused, reference, inputs):
+    assert fused.shape == reference.shape
+    assert torch.allclose(fused, reference, atol=1e-12)
+    weights = torch.randn(fused.shape, generator=torch.Generator().manual_seed(9), dtype=fused.dtype)
+    got = torch.autograd.grad((fused * weights).sum(), inputs)
+    want = torch.autograd.grad((reference * weights).sum(), inputs)
+    for a, b in zip(got, want):
+        assert torch.allclose(a, b, atol=1e-12)
+
+
+def test_shifted_correlation_matches_warping_every_plane():
+    left, right = _features(0)
+    # integer and fractional planes, one beyond the image (all zero), as a first stage's
+    values = [0.0, 0.25, 1.0, 1.75, 2.5, 6.0, 17.3, 36.0, 36.5, 40.25]
+    planes = torch.tensor(values, dtype=torch.float64).view(1, -1, 1, 1).expand(2, -1, 5, 37)
+    fused = shifted_correlation(left, right, values, 4)
+    assert (fused[:, :, -1] == 0).all() and (fused[:, :, 4, :, :3] == 0).all()
+    _same_value_and_gradient(fused, _reference(left, right, planes, 4), (left, right))
+
+
+def test_windowed_correlation_matches_warping_every_plane():
+    left, right = _features(1)
+    g = torch.Generator().manual_seed(2)
+    center = torch.rand(2, 1, 5, 37, generator=g, dtype=torch.float64) * 40
+    center[0, 0, 0, :4] = torch.tensor([0.0, 0.5, 36.0, 2.0])  # windows at and beyond the image edges
+    planes = residual_hypotheses(center, 8, 0.6, 48.0)
+    span = 7 * 0.6
+    fused = windowed_correlation(left, right, planes, 2, window_taps(span))
+    _same_value_and_gradient(fused, _reference(left, right, planes, 2), (left, right))
+
+
+def test_window_taps_cover_windows_whose_ends_fall_on_integers():
+    assert window_taps(1.75) == 4 and window_taps(2.0) == 5
+    left, right = _features(3, (1, 4, 3, 20))
+    starts = torch.tensor([0.0, 1.0, 3.0, 7.0, 12.0], dtype=torch.float64).view(1, 1, 1, 5)
+    starts = starts.repeat_interleave(4, dim=-1).expand(1, 1, 3, 20)
+    planes = starts + torch.arange(5, dtype=torch.float64).view(1, -1, 1, 1) * 0.5
+    fused = windowed_correlation(left, right, planes, 2, window_taps(2.0))
+    _same_value_and_gradient(fused, _reference(left, right, planes, 2), (left, right))
+
+
+@pytest.mark.parametrize("index", [1, 2])
+def test_refining_stages_of_the_default_preset_fuse_their_volumes(index):
+    """Stage 3 has a fixed window, stage 2 a neighbour-spread one that is measured; both fused
+    volumes equal the plane-by-plane one (cosine correlation)."""
+    spec = load_preset("light_cas").stages[index]
+    stage = CascadeStage(spec).double()
+    g = torch.Generator().manual_seed(4)
+    h, w = 6, 40
+    feats = [torch.randn(1, spec.channels, h, w, generator=g, dtype=torch.float64) for _ in range(2)]
+    center = torch.rand(1, 1, h, w, generator=g, dtype=torch.float64) * 60
+    spread = torch.rand(1, 1, h, w, generator=g, dtype=torch.float64) * 12 if spec.spread else None
+    hypotheses = residual_hypotheses(center, spec.planes, spec.interval, 192.0, spread)
+    planes = volume_hypotheses(hypotheses, spec.upsample_planes) / spec.stride
+    taps = stage.window_taps(planes)
+    assert taps > 0
+    if not spec.spread:
+        assert taps == window_taps((spec.volume_planes - 1) * spec.interval / spec.stride)
+    volume = stage.cost_volume((feats[0], None), (feats[1], None), planes, None)
+    unit = [normalize_groups(f, spec.groups) for f in feats]
+    expected = _reference(unit[0], unit[1], planes, spec.groups)
+    assert torch.allclose(volume, expected, atol=1e-12)
+
+
+def test_first_stage_builds_its_uniform_planes():
+    spec = load_preset("light_cas").stages[0]
+    stage = CascadeStage(spec).eval()
+    g = torch.Generator().manual_seed(5)
+    feats = [torch.randn(1, spec.channels, 4, 32, generator=g) for _ in range(2)]
+    with torch.no_grad():
+        out = stage((feats[0], None), (feats[1], None), None, 192.0)
+    assert out.hypotheses.shape == (1, spec.planes, 4, 32)
+    assert torch.equal(out.hypotheses[0, :, 0, 0], torch.arange(spec.planes) * spec.interval)
+    assert math.isclose(out.probability.sum(dim=1).mean().item(), 1.0, rel_tol=1e-5)
