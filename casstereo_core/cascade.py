@@ -99,7 +99,8 @@ class CascadeStage(nn.Module):
         taps = 0 if uniform is not None else self.window_taps(planes)
         fused = spec.groups > 0 and (uniform is not None or taps > 0)
         if fused and uniform is not None:
-            volume[:, :spec.groups] = shifted_correlation(left[0], right[0], uniform, spec.groups)
+            for d, plane in enumerate(shifted_correlation(left[0], right[0], uniform, spec.groups)):
+                volume[:, :spec.groups, d] = plane
         elif fused:
             volume[:, :spec.groups] = windowed_correlation(left[0], right[0], planes, spec.groups, taps)
         warped_groups = spec.groups > 0 and not fused

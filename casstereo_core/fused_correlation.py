@@ -11,7 +11,7 @@ and gradient.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -28,13 +28,14 @@ def _group_mean(product: torch.Tensor, groups: int) -> torch.Tensor:
 
 
 def shifted_correlation(left: torch.Tensor, right: torch.Tensor, planes: Sequence[float],
-                        groups: int) -> torch.Tensor:
-    """Correlation volume for planes that are the same at every pixel (a first stage).
+                        groups: int) -> Iterator[torch.Tensor]:
+    """Correlation volume for planes that are the same at every pixel (a first stage), one
+    plane at a time, so the caller can write each into its volume.
 
     Each integer shift k is a slice, ``left[x] * right[x - k]``, so nothing is gathered; plane
     ``p`` interpolates shifts ``ceil(p)`` and ``ceil(p) - 1`` and is zero where ``x < p``.
     left, right: B x C x H x W; planes: D disparities >= 0 in these pixels, ascending.
-    Returns B x G x D x H x W.
+    Yields D planes, B x G x H x W each.
     """
     b, _, h, w = left.shape
     shifts: dict[int, torch.Tensor] = {}
@@ -44,18 +45,16 @@ def shifted_correlation(left: torch.Tensor, right: torch.Tensor, planes: Sequenc
             shifts[k] = _group_mean(left[..., k:] * right[..., :w - k], groups)
         return shifts[k]
 
-    volume = []
     for p in planes:
         near = math.ceil(p)
         if near >= w:
-            volume.append(left.new_zeros(b, groups, h, w))
+            yield left.new_zeros(b, groups, h, w)
             continue
         frac = near - p
         plane = at_shift(near) if frac == 0 else torch.lerp(at_shift(near), at_shift(near - 1)[..., 1:], frac)
-        volume.append(F.pad(plane, (near, 0)))
+        yield F.pad(plane, (near, 0))
         for k in [k for k in shifts if k < near - 1]:
             del shifts[k]
-    return torch.stack(volume, dim=2)
 
 
 def window_taps(span: float) -> int:

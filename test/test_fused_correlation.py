@@ -38,7 +38,7 @@ def test_shifted_correlation_matches_warping_every_plane():
     # integer and fractional planes, one beyond the image (all zero), as a first stage's
     values = [0.0, 0.25, 1.0, 1.75, 2.5, 6.0, 17.3, 36.0, 36.5, 40.25]
     planes = torch.tensor(values, dtype=torch.float64).view(1, -1, 1, 1).expand(2, -1, 5, 37)
-    fused = shifted_correlation(left, right, values, 4)
+    fused = torch.stack(list(shifted_correlation(left, right, values, 4)), dim=2)
     assert (fused[:, :, -1] == 0).all() and (fused[:, :, 4, :, :3] == 0).all()
     _same_value_and_gradient(fused, _reference(left, right, planes, 4), (left, right))
 
