@@ -112,3 +112,28 @@ def test_accumulator_is_pixel_weighted_and_keeps_rows() -> None:
         assert summary[key] == pytest.approx(value)
     mean_of_pairs = (row_a["epe"] + accumulator.rows[1][1]["epe"]) / 2
     assert summary["epe"] != pytest.approx(mean_of_pairs)
+
+
+def test_error_regions_partition_the_valid_pixels_and_attribute_errors():
+    from casstereo_core.data import render_pair
+    from casstereo_core.error_regions import REGIONS, RegionErrors, region_masks
+
+    s = render_pair(11, 96, 192, 60.0)
+    masks = region_masks(s.left, s.disparity, s.occlusion)
+    valid = np.isfinite(s.disparity) & (s.disparity > 0)
+    stacked = np.stack([masks[name] for name in REGIONS])
+    assert (stacked.sum(axis=0) == valid).all()  # disjoint, and exactly the valid pixels
+    columns = np.arange(192)[None, :]
+    assert (masks["out of view"] == (valid & (columns < np.nan_to_num(s.disparity)))).all()
+    assert masks["out of view"].any() and masks["occluded"].any() and masks["textured"].any()
+
+    counts = RegionErrors()
+    counts.add(np.nan_to_num(s.disparity), s.left, s.disparity, s.occlusion)
+    assert all(bad == 0.0 for _, _, bad, _ in counts.rows()[:-1])
+    wrong = np.where(masks["occluded"], np.nan_to_num(s.disparity) + 3.0, np.nan_to_num(s.disparity))
+    counts = RegionErrors()
+    counts.add(wrong, s.left, s.disparity, s.occlusion)
+    rows = {name: (share, bad, part) for name, share, bad, part in counts.rows()}
+    assert rows["occluded"][1:] == (100.0, 100.0)
+    assert rows["all"][1] == pytest.approx(rows["occluded"][0])
+    assert sum(share for name, (share, _, _) in rows.items() if name != "all") == pytest.approx(100.0)

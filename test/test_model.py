@@ -123,3 +123,20 @@ def test_window_coverage_counts_each_stage():
     assert [r[0] for r in rows[2.0]] == [1, 2, 3]
     assert rows[2.0][0][1] == 100.0 and all(0.0 <= r[2] <= 100.0 for r in rows[2.0])
     assert all(r[1] == 100.0 for r in rows[float("inf")]) and all(r[1] == 0.0 for r in rows[float("-inf")])
+
+
+def test_error_regions_script_tables_network_and_sgbm():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "scripts" / "error_regions.py"
+    done = subprocess.run([sys.executable, str(script), "--pairs", "1"], capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr
+    rows = [line.split("|")[1:-1] for line in done.stdout.splitlines() if line.startswith("| ")][1:]
+    assert [r[0].strip() for r in rows[1:]] == ["out of view", "occluded", "near a depth edge", "flat",
+                                               "textured", "all"]
+    shares = [float(r[1]) for r in rows[1:-1]]
+    assert sum(shares) == pytest.approx(100.0, abs=0.3)
+    assert 0.0 < float(rows[-1][2]) < 100.0 and 0.0 < float(rows[-1][4]) < 100.0

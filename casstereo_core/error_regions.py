@@ -1,0 +1,69 @@
+"""Where the errors are: bad-2 split by why a synthetic pixel is hard.
+
+The valid ground-truth pixels of a synthetic pair (which knows its occlusions) fall into one
+region each, tested in this order:
+
+- out of view: the match lies left of the right image (``x - d < 0``);
+- occluded: hidden in the right view by a nearer surface (the scene's z-buffers);
+- near a depth edge: within 3 px of a ground-truth step of more than 1 px;
+- flat: the left image's 9x9 standard deviation is under 4 grey levels, so matching
+  cannot place the pixel and its disparity has to come from context;
+- textured: the rest, where matching alone can work.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+REGIONS = ("out of view", "occluded", "near a depth edge", "flat", "textured")
+FLAT_STD = 4.0
+EDGE_STEP = 1.0
+EDGE_RADIUS = 3
+WINDOW = 9
+
+
+def region_masks(left: np.ndarray, disparity: np.ndarray, occlusion: np.ndarray) -> dict[str, np.ndarray]:
+    """left H x W x 3 uint8; disparity H x W (NaN or <= 0: no ground truth); occlusion H x W
+    bool. Returns one H x W bool mask per name in REGIONS, disjoint, covering the valid pixels."""
+    valid = np.isfinite(disparity) & (disparity > 0)
+    truth = np.where(valid, disparity, 0.0).astype(np.float32)
+    columns = np.arange(truth.shape[1], dtype=np.float32)[None, :]
+    out = valid & (columns - truth < 0)
+    occluded = valid & occlusion & ~out
+    step = np.zeros(truth.shape, bool)
+    step[:, :-1] |= np.abs(np.diff(truth, axis=1)) > EDGE_STEP
+    step[:-1, :] |= np.abs(np.diff(truth, axis=0)) > EDGE_STEP
+    size = 2 * EDGE_RADIUS + 1
+    near_edge = cv2.dilate(step.astype(np.uint8), np.ones((size, size), np.uint8)).astype(bool)
+    grey = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    mean = cv2.blur(grey, (WINDOW, WINDOW))
+    std = np.sqrt(np.maximum(cv2.blur(grey * grey, (WINDOW, WINDOW)) - mean * mean, 0.0))
+    rest = valid & ~out & ~occluded
+    edge = rest & near_edge
+    flat = rest & ~near_edge & (std < FLAT_STD)
+    return dict(zip(REGIONS, (out, occluded, edge, flat, rest & ~near_edge & ~flat)))
+
+
+@dataclass
+class RegionErrors:
+    """Pixel and bad-2 counts per region over several pairs."""
+
+    pixels: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REGIONS, 0))
+    bad: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REGIONS, 0))
+
+    def add(self, prediction: np.ndarray, left: np.ndarray, disparity: np.ndarray,
+            occlusion: np.ndarray) -> None:
+        """prediction H x W (dense); the rest as ``region_masks``."""
+        wrong = np.abs(prediction - np.nan_to_num(disparity)) > 2.0
+        for name, mask in region_masks(left, disparity, occlusion).items():
+            self.pixels[name] += int(mask.sum())
+            self.bad[name] += int((wrong & mask).sum())
+
+    def rows(self) -> list[tuple[str, float, float, float]]:
+        """(region, % of valid pixels, bad-2 % inside it, % of all bad pixels), then "all"."""
+        pixels, bad = max(sum(self.pixels.values()), 1), max(sum(self.bad.values()), 1)
+        rows = [(name, 100.0 * self.pixels[name] / pixels, 100.0 * self.bad[name] / max(self.pixels[name], 1),
+                 100.0 * self.bad[name] / bad) for name in REGIONS]
+        return rows + [("all", 100.0, 100.0 * sum(self.bad.values()) / pixels, 100.0)]
