@@ -14,7 +14,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .cascade import CascadeStereo
+from .cascade import CascadeOutput, CascadeStereo
 from .estimator import to_tensor
 
 CPU = torch.device("cpu")
@@ -32,10 +32,17 @@ class StageCoverage:
             max_disparity: float, tolerance: float = 2.0) -> None:
         """One pair: left, right H x W x 3 uint8 (H, W multiples of the input multiple),
         gt H x W float (NaN or <= 0: invalid)."""
-        truth = torch.from_numpy(np.nan_to_num(gt.astype(np.float32), nan=-1.0))[None, None]
-        valid = (truth > 0) & (truth < max_disparity)
         with torch.inference_mode():
             out = model(to_tensor(left, CPU), to_tensor(right, CPU), max_disparity)
+        self.add_output(out, gt, max_disparity, tolerance)
+
+    def add_output(self, out: CascadeOutput, gt: np.ndarray, max_disparity: float, tolerance: float = 2.0,
+                   mask: np.ndarray | None = None) -> None:
+        """The network's output for one pair; only the pixels of ``mask`` (H x W bool) count."""
+        truth = torch.from_numpy(np.nan_to_num(gt.astype(np.float32), nan=-1.0))[None, None]
+        valid = (truth > 0) & (truth < max_disparity)
+        if mask is not None:
+            valid &= torch.from_numpy(mask)[None, None]
         if not self.inside:
             self.inside, self.bad2 = [0] * len(out.stages), [0] * len(out.stages)
         self.valid += int(valid.sum())

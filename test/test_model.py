@@ -123,6 +123,14 @@ def test_window_coverage_counts_each_stage():
     assert [r[0] for r in rows[2.0]] == [1, 2, 3]
     assert rows[2.0][0][1] == 100.0 and all(0.0 <= r[2] <= 100.0 for r in rows[2.0])
     assert all(r[1] == 100.0 for r in rows[float("inf")]) and all(r[1] == 0.0 for r in rows[float("-inf")])
+    with torch.inference_mode():
+        out = model(torch.from_numpy(sample.left).permute(2, 0, 1)[None].float() / 255,
+                    torch.from_numpy(sample.right).permute(2, 0, 1)[None].float() / 255, 192.0)
+    half = np.zeros(gt.shape, bool)
+    half[:, :64] = True
+    masked = StageCoverage()
+    masked.add_output(out, sample.disparity, 192.0, mask=half)
+    assert masked.valid == int(((gt > 0) & (gt < 192.0) & half).sum()) > 0
 
 
 def test_error_regions_script_tables_network_and_sgbm():
