@@ -241,7 +241,7 @@ def run(args: argparse.Namespace) -> int:
         scheduler.load_state_dict(state["scheduler"])
         step, minutes_before = int(state["step"]), float(state["minutes"])
         history = json.loads(state.get("history", "[]"))
-    ema = WeightEMA(model, args.ema) if args.ema else None
+    ema = WeightEMA(model, args.ema, trained=bool(args.init or args.resume)) if args.ema else None
     if ema is not None and args.resume:
         if "ema" in state:
             ema.load_state_dict(state["ema"])

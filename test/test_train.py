@@ -118,3 +118,23 @@ def test_weight_average_starts_from_a_checkpoint_without_one(tmp_path, capsys):
     assert _train(tmp_path, "--stop-after", "1", "--resume") == 0
     assert "holds no weight average; it starts from the resumed weights" in capsys.readouterr().out
     assert torch.load(tmp_path / "checkpoint.pt", weights_only=True)["ema"]["updates"] == 1
+
+
+def test_weight_average_of_trained_weights_skips_the_warm_up():
+    """From random weights the first update nearly replaces the average (decay 1/10); from
+    trained ones (--init, an older checkpoint) it is the full decay, and a saved average keeps
+    which it was."""
+    from casstereo_core.ema import WeightEMA
+
+    model = torch.nn.Linear(3, 2)
+    start = model.weight.detach().clone()
+    fresh, trained = WeightEMA(model, 0.99), WeightEMA(model, 0.99, trained=True)
+    with torch.no_grad():
+        model.weight.add_(1.0)
+    fresh.update(model)
+    trained.update(model)
+    assert torch.allclose(fresh.state["weight"], start + 0.9)
+    assert torch.allclose(trained.state["weight"], start + 0.01)
+    restored = WeightEMA(model, 0.99)
+    restored.load_state_dict(trained.state_dict())
+    assert restored.warm_up is False and restored.updates == 1
