@@ -32,27 +32,30 @@ def shifted_correlation(left: torch.Tensor, right: torch.Tensor, planes: Sequenc
     """Correlation volume for planes that are the same at every pixel (a first stage), one
     plane at a time, so the caller can write each into its volume.
 
-    Each integer shift k is a slice, ``left[x] * right[x - k]``, so nothing is gathered; plane
-    ``p`` interpolates shifts ``ceil(p)`` and ``ceil(p) - 1`` and is zero where ``x < p``.
+    The right features are padded on the left with zeros once, so each integer shift k is a
+    slice, ``left[x] * right[x - k]``, and nothing is gathered; plane ``p`` interpolates
+    shifts ``ceil(p)`` and ``ceil(p) - 1`` and is zero where ``x < p``. Slices and masks
+    depend on the width only through the tensors' shapes, so an exported graph takes any
+    width, also one narrower than the largest shift.
     left, right: B x C x H x W; planes: D disparities >= 0 in these pixels, ascending.
     Yields D planes, B x G x H x W each.
     """
-    b, _, h, w = left.shape
+    w = left.shape[-1]
+    pad = math.ceil(max(planes, default=0.0))
+    padded = F.pad(right, (pad, 0))
+    columns = torch.arange(w, device=left.device).view(1, 1, 1, w)
     shifts: dict[int, torch.Tensor] = {}
 
-    def at_shift(k: int) -> torch.Tensor:  # B x G x H x (w - k), columns k .. w-1
+    def at_shift(k: int) -> torch.Tensor:  # B x G x H x W, zero where x < k
         if k not in shifts:
-            shifts[k] = _group_mean(left[..., k:] * right[..., :w - k], groups)
+            shifts[k] = _group_mean(left * padded[..., pad - k:pad - k + w], groups)
         return shifts[k]
 
     for p in planes:
         near = math.ceil(p)
-        if near >= w:
-            yield left.new_zeros(b, groups, h, w)
-            continue
         frac = near - p
-        plane = at_shift(near) if frac == 0 else torch.lerp(at_shift(near), at_shift(near - 1)[..., 1:], frac)
-        yield F.pad(plane, (near, 0))
+        plane = at_shift(near) if frac == 0 else torch.lerp(at_shift(near), at_shift(near - 1), frac)
+        yield plane * (columns >= near).to(plane.dtype)
         for k in [k for k in shifts if k < near - 1]:
             del shifts[k]
 

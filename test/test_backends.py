@@ -70,6 +70,15 @@ def test_export_cli_writes_a_graph_for_any_size(tmp_path, pair, reference, capsy
                                              "max_disparity": np.array(192.0, np.float32)})
     assert confidence.shape == (1, 1, 192, 320) and len(stages) == 3
     assert np.abs(stages[-1][0, 0] - reference[None].disparity).mean() < PARITY_PX
+    # narrower than the graph's example and than the first stage's largest shift (16 < 24
+    # columns at 1/8): every stage still matches PyTorch
+    narrow = heldout_set(1, 64, 128)[0]
+    expected = StereoEstimator.from_pretrained().predict(narrow.left, narrow.right)
+    feeds = {"left": narrow.left, "right": narrow.right}
+    feeds = {k: np.ascontiguousarray(v.transpose(2, 0, 1)[None], dtype=np.float32) / 255.0 for k, v in feeds.items()}
+    _, *stages = session.run(None, {**feeds, "max_disparity": np.array(192.0, np.float32)})
+    for got, want in zip(stages, expected.stages):
+        assert np.abs(got[0, 0] - want).mean() < PARITY_PX
 
 
 @pytest.mark.parametrize("name, message", [("model.pt", "must end in .onnx"),
