@@ -20,6 +20,13 @@ from .estimator import to_tensor
 CPU = torch.device("cpu")
 
 
+def network_output(model: CascadeStereo, left: np.ndarray, right: np.ndarray,
+                   max_disparity: float) -> CascadeOutput:
+    """All stages' output for one pair of H x W x 3 uint8 views, on the CPU."""
+    with torch.inference_mode():
+        return model(to_tensor(left, CPU), to_tensor(right, CPU), max_disparity)
+
+
 @dataclass
 class StageCoverage:
     """Counts over valid pixels per stage: inside the window (within tolerance), bad-2."""
@@ -32,9 +39,7 @@ class StageCoverage:
             max_disparity: float, tolerance: float = 2.0) -> None:
         """One pair: left, right H x W x 3 uint8 (H, W multiples of the input multiple),
         gt H x W float (NaN or <= 0: invalid)."""
-        with torch.inference_mode():
-            out = model(to_tensor(left, CPU), to_tensor(right, CPU), max_disparity)
-        self.add_output(out, gt, max_disparity, tolerance)
+        self.add_output(network_output(model, left, right, max_disparity), gt, max_disparity, tolerance)
 
     def add_output(self, out: CascadeOutput, gt: np.ndarray, max_disparity: float, tolerance: float = 2.0,
                    mask: np.ndarray | None = None) -> None:

@@ -11,12 +11,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-import torch
-
 from casstereo_core import StereoEstimator
-from casstereo_core.coverage import CPU, StageCoverage
+from casstereo_core.coverage import StageCoverage, network_output
 from casstereo_core.error_regions import REGIONS, region_masks
-from casstereo_core.estimator import to_tensor
 from casstereo_core.data import heldout_set
 from casstereo_core.evaluate import SYNTHETIC_HEIGHT, SYNTHETIC_MAX_DISPARITY, SYNTHETIC_WIDTH
 from casstereo_core.progress import progress
@@ -35,8 +32,7 @@ def main() -> int:
         counts.update((name, StageCoverage()) for name in REGIONS)
     pairs = heldout_set(args.pairs, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, SYNTHETIC_MAX_DISPARITY)
     for s in progress(pairs, desc="coverage", unit="pair"):
-        with torch.inference_mode():
-            out = model(to_tensor(s.left, CPU), to_tensor(s.right, CPU), SYNTHETIC_MAX_DISPARITY)
+        out = network_output(model, s.left, s.right, SYNTHETIC_MAX_DISPARITY)
         masks = region_masks(s.left, s.disparity, s.occlusion) if args.regions else {}
         for name, tally in counts.items():
             tally.add_output(out, s.disparity, SYNTHETIC_MAX_DISPARITY, mask=masks.get(name))

@@ -109,7 +109,7 @@ def test_conv3d_matches_stock_on_the_batch1_slow_path():
 def test_window_coverage_counts_each_stage():
     """The first stage's planes span the whole range, so it covers every valid pixel; an
     infinite tolerance covers all and a negative infinite one none, at every stage."""
-    from casstereo_core.coverage import StageCoverage
+    from casstereo_core.coverage import StageCoverage, network_output
     from casstereo_core.data import heldout_set
     model = build_model(load_preset("light_cas")).eval()
     sample = heldout_set(1, 64, 128, 192.0)[0]
@@ -123,9 +123,7 @@ def test_window_coverage_counts_each_stage():
     assert [r[0] for r in rows[2.0]] == [1, 2, 3]
     assert rows[2.0][0][1] == 100.0 and all(0.0 <= r[2] <= 100.0 for r in rows[2.0])
     assert all(r[1] == 100.0 for r in rows[float("inf")]) and all(r[1] == 0.0 for r in rows[float("-inf")])
-    with torch.inference_mode():
-        out = model(torch.from_numpy(sample.left).permute(2, 0, 1)[None].float() / 255,
-                    torch.from_numpy(sample.right).permute(2, 0, 1)[None].float() / 255, 192.0)
+    out = network_output(model, sample.left, sample.right, 192.0)
     half = np.zeros(gt.shape, bool)
     half[:, :64] = True
     masked = StageCoverage()
