@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import inspect
-import itertools
 import json
 import math
 import re
@@ -72,16 +71,22 @@ class EvalReport:
         rows = [(name, self.overall[name]) for name in self.methods]
         return _table("method", rows) + "\n\n" + self.note() + "\n"
 
-    def to_markdown(self) -> str:
-        """Overall table, note, then one per-pair table for each method."""
-        parts = ["# Evaluation", "", self.summary_markdown()]
+    def to_markdown(self, title: str = "Evaluation", level: int = 1) -> str:
+        """Heading `title` at `level`, overall table, note, then one per-pair table per method."""
+        heading = "#" * level
+        parts = [f"{heading} {title}", "", self.summary_markdown()]
         for name in self.methods:
-            parts += [f"## Per pair: {_cell(name)}", "", _table("pair", self.per_pair[name]), ""]
+            parts += [f"{heading}# Per pair: {_cell(name)}", "", _table("pair", self.per_pair[name]),
+                      ""]
         return "\n".join(parts)
 
     def to_json(self) -> str:
         """Everything in the report as JSON (NaN written as null)."""
-        document = {
+        return json.dumps(_finite_or_none(self.document()), indent=2) + "\n"
+
+    def document(self) -> dict[str, Any]:
+        """Everything in the report as a JSON-like dict (NaN kept)."""
+        return {
             "dense": True,
             "pairs": self.pairs,
             "skipped": [{"name": s.name, "reason": s.reason} for s in self.skipped],
@@ -94,7 +99,6 @@ class EvalReport:
             },
             "panels": [str(path) for path in self.panels],
         }
-        return json.dumps(_finite_or_none(document), indent=2) + "\n"
 
 
 def _pairs(count: int) -> str:
@@ -193,6 +197,60 @@ def evaluate_pairs(methods: dict[str, Any], pairs: Iterable[PairRecord | Skipped
         median = statistics.median(times[name]) if times[name] else math.nan
         report.overall[name] = {**accumulators[name].summary(), "time_ms": median}
     return report
+
+
+@dataclass
+class PairSource:
+    """One set of pairs scored as a whole: its title, its items and how many it yields."""
+
+    title: str
+    items: Iterable[PairRecord | SkippedPair]
+    total: int
+
+
+def evaluate_sources(methods: dict[str, Any], sources: list[PairSource],
+                     panel_dir: Path | None = None, show_progress: bool = True,
+                     scale: float = 1.0) -> dict[str, EvalReport]:
+    """evaluate_pairs on each source in turn (pairs resized by `scale`): title -> report.
+
+    Each source gets its own table: pixel-weighting synthetic and real pairs
+    together would let the larger set hide the other.
+    """
+    return {source.title: evaluate_pairs(methods, (rescale_pair(item, scale)
+                                                  for item in source.items),
+                                         panel_dir, show_progress, source.total)
+            for source in sources}
+
+
+def sources_markdown(reports: dict[str, EvalReport]) -> str:
+    """All sources' reports under one "# Evaluation" heading, a section each."""
+    return "\n".join(["# Evaluation", ""] + [report.to_markdown(title, level=2)
+                                             for title, report in reports.items()])
+
+
+def sources_json(reports: dict[str, EvalReport]) -> str:
+    """All sources' reports as JSON: {"dense": true, "sources": {title: report}} (NaN as null)."""
+    document = {"dense": True,
+                "sources": {title: report.document() for title, report in reports.items()}}
+    return json.dumps(_finite_or_none(document), indent=2) + "\n"
+
+
+def default_sources(synthetic: int, data: Iterable[Path]) -> list[PairSource]:
+    """The held-out synthetic set (if `synthetic` > 0) and each real-pair folder (validated
+    now; its pair names prefixed by the folder's name so sources never clash)."""
+    if synthetic < 0:
+        raise ValueError(f"--synthetic must be >= 0, got {synthetic}")
+    sources = []
+    if synthetic:
+        sources.append(PairSource(
+            f"heldout synthetic ({_pairs(synthetic)}, {SYNTHETIC_WIDTH}x{SYNTHETIC_HEIGHT})",
+            synthetic_pairs(synthetic, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH,
+                            SYNTHETIC_MAX_DISPARITY), synthetic))
+    for root in data:
+        name = Path(root).resolve().name
+        sources.append(PairSource(f"real: {name}", _prefixed(name, iter_pairs(root)),
+                                  count_pairs(root)))
+    return sources
 
 
 def _file_stem(name: str) -> str:
@@ -304,27 +362,6 @@ def _prefixed(prefix: str, items: Iterable[PairRecord | SkippedPair]
         yield replace(item, name=f"{prefix}/{item.name}")
 
 
-def _pair_sources(args: argparse.Namespace
-                  ) -> tuple[list[Iterable[PairRecord | SkippedPair]], int]:
-    """Lazy pair iterators for the synthetic set and each --data directory (validated
-    now), and how many items they will yield in all."""
-    if args.scale <= 0:
-        raise ValueError(f"--scale must be positive, got {args.scale}")
-    if args.synthetic < 0:
-        raise ValueError(f"--synthetic must be >= 0, got {args.synthetic}")
-    sources: list[Iterable[PairRecord | SkippedPair]] = []
-    total = args.synthetic
-    if args.synthetic:
-        sources.append(synthetic_pairs(args.synthetic, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH,
-                                       SYNTHETIC_MAX_DISPARITY))
-    for root in args.data or []:
-        sources.append(_prefixed(Path(root).resolve().name, iter_pairs(root)))
-        total += count_pairs(root)
-    if not sources:
-        raise ValueError("nothing to evaluate: give --synthetic N and/or --data DIR")
-    return sources, total
-
-
 def _build_methods(args: argparse.Namespace) -> dict[str, Any]:
     """The network estimator and, unless --no-sgbm, the SGBM baseline."""
     from . import StereoEstimator
@@ -340,24 +377,29 @@ def _build_methods(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    """`casstereo eval`: write OUT/eval.md, OUT/eval.json, OUT/panels/; print the table.
+    """`casstereo eval`: write OUT/eval.md, OUT/eval.json, OUT/panels/; print a table per source.
 
     Returns 0, or 2 after a one-line `error: ...` on stderr for expected failures.
     """
     try:
-        sources, total = _pair_sources(args)
+        if args.scale <= 0:
+            raise ValueError(f"--scale must be positive, got {args.scale}")
+        sources = default_sources(args.synthetic, args.data or [])
+        if not sources:
+            raise ValueError("nothing to evaluate: give --synthetic N and/or --data DIR")
         methods = _build_methods(args)
         panel_dir = Path(args.out) / "panels"
         panel_dir.mkdir(parents=True, exist_ok=True)
     except (OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    pairs = (rescale_pair(item, args.scale) for item in itertools.chain(*sources))
-    report = evaluate_pairs(methods, pairs, panel_dir, total=total)
-    write_bytes_atomic(Path(args.out) / "eval.md", report.to_markdown().encode())
-    write_bytes_atomic(Path(args.out) / "eval.json", report.to_json().encode())
-    print(report.summary_markdown())
-    if not report.pairs:
-        print(f"error: no pair could be evaluated ({len(report.skipped)} skipped)", file=sys.stderr)
+    reports = evaluate_sources(methods, sources, panel_dir, scale=args.scale)
+    write_bytes_atomic(Path(args.out) / "eval.md", sources_markdown(reports).encode())
+    write_bytes_atomic(Path(args.out) / "eval.json", sources_json(reports).encode())
+    for title, report in reports.items():
+        print(f"## {title}\n\n{report.summary_markdown()}")
+    if not any(report.pairs for report in reports.values()):
+        skipped = sum(len(report.skipped) for report in reports.values())
+        print(f"error: no pair could be evaluated ({skipped} skipped)", file=sys.stderr)
         return 2
     return 0

@@ -14,10 +14,9 @@ import sys
 from pathlib import Path
 
 from casstereo_core import StereoEstimator
-from casstereo_core.evaluate import (NETWORK_NAME, SGBM_NAME, SYNTHETIC_HEIGHT, SYNTHETIC_MAX_DISPARITY,
-                                     SYNTHETIC_WIDTH, evaluate_pairs, synthetic_pairs)
+from casstereo_core.evaluate import (NETWORK_NAME, SGBM_NAME, default_sources, evaluate_sources,
+                                     sources_markdown)
 from casstereo_core.imageio import write_bytes_atomic
-from casstereo_core.realdata import iter_pairs
 from casstereo_core.sgbm import SGBM
 from casstereo_core.weights import read_weights, save_weights, shipped_weights
 
@@ -29,20 +28,14 @@ def _rounded(metrics: dict[str, float]) -> dict[str, float]:
 
 
 def evaluate(weights: Path, synthetic: int, data: list[Path], out: Path) -> dict[str, dict]:
-    """Evaluation name -> {method -> metrics} for the synthetic set and each data folder."""
-    estimator = StereoEstimator.from_pretrained(weights=weights)
-    methods = {NETWORK_NAME: estimator, SGBM_NAME: SGBM()}
-    sources = {f"heldout synthetic ({synthetic} pairs, {SYNTHETIC_WIDTH}x{SYNTHETIC_HEIGHT})":
-               synthetic_pairs(synthetic, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, SYNTHETIC_MAX_DISPARITY)}
-    for root in data:
-        sources[f"real: {root.name}"] = iter_pairs(root)
-    results, reports = {}, []
-    for index, (name, pairs) in enumerate(sources.items()):
-        report = evaluate_pairs(methods, pairs, out / f"panels-{index}")
-        results[name] = {m: _rounded(report.overall[m]) for m in report.methods}
-        reports.append(f"## {name}\n\n{report.summary_markdown()}")
-    write_bytes_atomic(out / "eval.md", ("# Shipped weights: evaluation\n\n" + "\n".join(reports)).encode())
-    return results
+    """Source title -> {method -> metrics} for the synthetic set and each data folder."""
+    methods = {NETWORK_NAME: StereoEstimator.from_pretrained(weights=weights), SGBM_NAME: SGBM()}
+    reports = evaluate_sources(methods, default_sources(synthetic, data), out / "panels")
+    write_bytes_atomic(out / "eval.md", sources_markdown(reports).encode())
+    for title, report in reports.items():
+        print(f"## {title}\n\n{report.summary_markdown()}")
+    return {title: {m: _rounded(report.overall[m]) for m in report.methods}
+            for title, report in reports.items()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -66,7 +59,6 @@ def main(argv: list[str] | None = None) -> int:
                         *(["--data", str(d)] for d in args.data))), "results": results}
     target = shipped_weights(preset.name)
     save_weights(target, tensors, preset, provenance)
-    print((args.out / "eval.md").read_text())
     print(f"shipped {target}")
     return 0
 

@@ -226,11 +226,34 @@ def test_run_end_to_end_with_saved_weights(tmp_path: Path, middlebury: Path, wei
     printed = capsys.readouterr().out
     assert "| casstereo |" in printed and "| SGBM |" in printed
     document = json.loads((out / "eval.json").read_text())
-    assert document["pairs"] == ["mb/Alpha", "mb/Beta"]
-    assert len(document["skipped"]) == 3
+    assert list(document["sources"]) == ["real: mb"]
+    assert document["sources"]["real: mb"]["pairs"] == ["mb/Alpha", "mb/Beta"]
+    assert len(document["sources"]["real: mb"]["skipped"]) == 3
     assert "3 pairs skipped" in (out / "eval.md").read_text()
     assert sorted(p.name for p in (out / "panels").iterdir()) == ["mb_Alpha.png", "mb_Beta.png"]
     assert read_image(out / "panels" / "mb_Alpha.png").shape == (3 * 48, 2 * 96, 3)
+
+
+def test_run_scores_each_source_in_its_own_table(tmp_path: Path, middlebury: Path,
+                                                kitti: Path, weights: Path,
+                                                capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "out"
+    args = parse("--weights", str(weights), "--data", str(middlebury), str(kitti), "--out",
+                 str(out))
+    assert run(args) == 0
+    printed = capsys.readouterr().out
+    assert printed.index("## real: mb") < printed.index("## real: kitti")
+    sources = json.loads((out / "eval.json").read_text())["sources"]
+    assert list(sources) == ["real: mb", "real: kitti"]
+    assert sources["real: kitti"]["pairs"] == ["kitti/000000_10"]
+    assert sources["real: kitti"]["skipped"][0]["name"] == "kitti/000001_10"
+    alone = evaluate_pairs({"SGBM": SGBM()}, iter_pairs(kitti), None, show_progress=False)
+    assert sources["real: kitti"]["methods"]["SGBM"]["overall"]["epe"] == pytest.approx(
+        alone.overall["SGBM"]["epe"])
+    markdown = (out / "eval.md").read_text()
+    assert markdown.startswith("# Evaluation") and "### Per pair: casstereo" in markdown
+    assert sorted(p.name for p in (out / "panels").iterdir()) == [
+        "kitti_000000_10.png", "mb_Alpha.png", "mb_Beta.png"]
 
 
 def test_run_with_every_pair_skipped_fails_after_writing_the_report(
