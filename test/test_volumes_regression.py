@@ -1,4 +1,5 @@
 """Cost volumes, soft-argmin, confidence and convex upsampling."""
+import pytest
 import torch
 
 from casstereo_core.regression import confidence, soft_argmin
@@ -49,6 +50,29 @@ def test_convex_upsampling_is_a_convex_combination():
     assert fine.min() >= coarse.min() - 1e-4 and fine.max() <= coarse.max() + 1e-4
     const = up(torch.full((1, 1, 5, 7), 12.5), torch.randn(1, 6, 5, 7))
     assert torch.allclose(const, torch.full_like(const, 12.5), atol=1e-4)
+
+
+def test_convex_upsampling_layout_maps_mask_channels_to_sub_pixels():
+    """Mask channel k*f*f + a*f + b weights neighbour k (3x3 order) of fine pixel
+    (i*f + a, j*f + b); trained weights depend on this layout."""
+    f, h, w = 2, 4, 5
+    up = ConvexUpsampler(3, f)
+    last = up.mask[2]
+    torch.nn.init.zeros_(last.weight)
+    bias = torch.full((9, f, f), -50.0)
+    for a in range(f):
+        for b in range(f):
+            bias[(2 * a) * 3 + 2 * b, a, b] = 50.0  # corner neighbour (2a-1, 2b-1)
+    with torch.no_grad():
+        last.bias.copy_(bias.flatten())
+    coarse = torch.arange(h * w, dtype=torch.float32).view(1, 1, h, w)
+    with torch.no_grad():
+        fine = up(coarse, torch.randn(1, 3, h, w))[0, 0]
+    for y in range(h * f):
+        for x in range(w * f):
+            i, a, j, b = y // f, y % f, x // f, x % f
+            src = coarse[0, 0, min(max(i + 2 * a - 1, 0), h - 1), min(max(j + 2 * b - 1, 0), w - 1)]
+            assert float(fine[y, x]) == pytest.approx(float(src), abs=1e-4)
 
 
 def test_cosine_groups_are_unit_vectors_and_correlate_to_one_with_themselves():
