@@ -16,15 +16,8 @@ from collections.abc import Iterator, Sequence
 import torch
 import torch.nn.functional as F
 
+from .volumes import group_mean
 from .warping import sources
-
-
-def _group_mean(product: torch.Tensor, groups: int) -> torch.Tensor:
-    """B x C x H x W -> B x G x H x W, the mean over each channel group."""
-    b, c, h, w = product.shape
-    if c % groups:
-        raise ValueError(f"group-wise correlation: {c} channels do not split into {groups} groups")
-    return product.view(b, groups, c // groups, h, w).mean(dim=2)
 
 
 def shifted_correlation(left: torch.Tensor, right: torch.Tensor, planes: Sequence[float],
@@ -48,7 +41,7 @@ def shifted_correlation(left: torch.Tensor, right: torch.Tensor, planes: Sequenc
 
     def at_shift(k: int) -> torch.Tensor:  # B x G x H x W, zero where x < k
         if k not in shifts:
-            shifts[k] = _group_mean(left * padded[..., pad - k:pad - k + w], groups)
+            shifts[k] = group_mean(left * padded[..., pad - k:pad - k + w], groups)
         return shifts[k]
 
     for p in planes:
@@ -83,7 +76,7 @@ def windowed_correlation(left: torch.Tensor, right: torch.Tensor, planes: torch.
     correlations = []
     for t in range(taps):
         column = (lowest + t).clamp(0, w - 1).long().expand(b, c, h, w)
-        correlations.append(_group_mean(left * torch.gather(right, 3, column), groups))
+        correlations.append(group_mean(left * torch.gather(right, 3, column), groups))
     stacked = torch.stack(correlations, dim=2)
     offset = (floor - lowest).long().clamp(max=taps - 2).unsqueeze(1).expand(b, groups, -1, h, w)
     near = torch.gather(stacked, 2, offset)

@@ -6,17 +6,21 @@ import torch
 NORM_EPS = 1e-12  # as F.normalize
 
 
+def group_mean(product: torch.Tensor, groups: int) -> torch.Tensor:
+    """Mean over each of `groups` channel groups: B x C x ... -> B x G x ...; C divisible by groups."""
+    b, c = product.shape[:2]
+    if c % groups:
+        raise ValueError(f"group-wise correlation: {c} channels do not split into {groups} groups")
+    return product.view(b, groups, c // groups, *product.shape[2:]).mean(dim=2)
+
+
 def groupwise_correlation(left: torch.Tensor, warped: torch.Tensor, groups: int) -> torch.Tensor:
     """Mean of left x warped-right over each channel group.
 
     left: B x C x H x W; warped: B x C x D x H x W; C divisible by groups.
     Returns B x G x D x H x W.
     """
-    b, c, d, h, w = warped.shape
-    if c % groups:
-        raise ValueError(f"groupwise_correlation: {c} channels do not split into {groups} groups")
-    product = left.unsqueeze(2) * warped
-    return product.view(b, groups, c // groups, d, h, w).mean(dim=2)
+    return group_mean(left.unsqueeze(2) * warped, groups)
 
 
 def normalize_groups(features: torch.Tensor, groups: int) -> torch.Tensor:

@@ -100,3 +100,10 @@ def test_2d_aggregation_scores_start_from_the_matching_prior():
     assert scores.shape == (1, 8, 8, 8)
     assert scores.argmax(dim=1).unique().tolist() in ([4], [5])
     assert scores.max() <= PRIOR_GAIN + 1e-5
+
+
+def test_groupwise_correlation_names_channels_that_do_not_split_into_groups():
+    left, warped = torch.zeros(1, 6, 2, 3), torch.zeros(1, 6, 4, 2, 3)
+    with pytest.raises(ValueError, match="6 channels do not split into 4 groups"):
+        groupwise_correlation(left, warped, 4)
+    assert groupwise_correlation(left, warped, 3).shape == (1, 3, 4, 2, 3)
