@@ -79,6 +79,14 @@ class OnnxRuntimeBackend(_OnnxBackend):
         return self.session.run(self.outputs, feeds)
 
 
+def openvino_config(threads: int) -> dict[str, object]:
+    """OpenVINO CPU plugin settings: `threads` threads, latency first, fp32. The plugin
+    defaults to bf16 on CPUs with AMX or AVX-512 BF16 (0.2 px mean off torch's output on
+    one); this backend promises fp32 on every CPU."""
+    return {"INFERENCE_NUM_THREADS": threads, "PERFORMANCE_HINT": "LATENCY",
+            "INFERENCE_PRECISION_HINT": "f32"}
+
+
 class OpenVinoBackend(_OnnxBackend):
     """OpenVINO's CPU plugin."""
 
@@ -88,8 +96,7 @@ class OpenVinoBackend(_OnnxBackend):
         import openvino
 
         core = openvino.Core()
-        self.compiled = core.compile_model(core.read_model(str(path)), "CPU",
-                                           {"INFERENCE_NUM_THREADS": threads, "PERFORMANCE_HINT": "LATENCY"})
+        self.compiled = core.compile_model(core.read_model(str(path)), "CPU", openvino_config(threads))
         self.request = self.compiled.create_infer_request()
 
     def _run(self, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:

@@ -136,12 +136,13 @@ def openvino_times(model: CascadeStereo, left: torch.Tensor, right: torch.Tensor
     """Milliseconds per block from OpenVINO's performance counters (median over repeats)."""
     import openvino
 
+    from .backends import openvino_config
     from .export import export_onnx
     with tempfile.TemporaryDirectory(prefix="casstereo-") as folder:
         path = export_onnx(model, Path(folder) / "model.onnx")
         core = openvino.Core()
-        compiled = core.compile_model(core.read_model(str(path)), "CPU", {
-            "INFERENCE_NUM_THREADS": threads, "PERFORMANCE_HINT": "LATENCY", "PERF_COUNT": True})
+        compiled = core.compile_model(core.read_model(str(path)), "CPU",
+                                      {**openvino_config(threads), "PERF_COUNT": True})
     request = compiled.create_infer_request()
     feeds = {"left": left.numpy(), "right": right.numpy(),
              "max_disparity": np.array(model.preset.max_disparity, dtype=np.float32)}
