@@ -40,13 +40,13 @@ class _OnnxBackend:
 
     name = ""
 
-    def __init__(self, model: CascadeStereo, threads: int) -> None:
+    def __init__(self, model: CascadeStereo, threads: int, precision: str = "fp32") -> None:
         self.max_disparity = float(model.preset.max_disparity)
         self.outputs = output_names(len(model.preset.stages))
         with tempfile.TemporaryDirectory(prefix="casstereo-") as folder:
-            self._load(export_onnx(model, Path(folder) / "model.onnx"), threads)
+            self._load(export_onnx(model, Path(folder) / "model.onnx"), threads, precision)
 
-    def _load(self, path: Path, threads: int) -> None:
+    def _load(self, path: Path, threads: int, precision: str) -> None:
         raise NotImplementedError
 
     def _run(self, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
@@ -67,7 +67,7 @@ class OnnxRuntimeBackend(_OnnxBackend):
 
     name = "onnxruntime"
 
-    def _load(self, path: Path, threads: int) -> None:
+    def _load(self, path: Path, threads: int, precision: str) -> None:
         import onnxruntime
 
         options = onnxruntime.SessionOptions()
@@ -79,12 +79,13 @@ class OnnxRuntimeBackend(_OnnxBackend):
         return self.session.run(self.outputs, feeds)
 
 
-def openvino_config(threads: int) -> dict[str, object]:
-    """OpenVINO CPU plugin settings: `threads` threads, latency first, fp32. The plugin
-    defaults to bf16 on CPUs with AMX or AVX-512 BF16 (0.2 px mean off torch's output on
-    one); this backend promises fp32 on every CPU."""
+def openvino_config(threads: int, precision: str = "fp32") -> dict[str, object]:
+    """OpenVINO CPU plugin settings: `threads` threads, latency first, fp32 or bf16. Left to
+    itself the plugin picks bf16 on CPUs with AMX or AVX-512 BF16 (0.2 px mean off torch's
+    output on one) and fp32 elsewhere, so fp32 is asked for explicitly; bf16 runs as fp32
+    where the CPU has no bf16 instructions."""
     return {"INFERENCE_NUM_THREADS": threads, "PERFORMANCE_HINT": "LATENCY",
-            "INFERENCE_PRECISION_HINT": "f32"}
+            "INFERENCE_PRECISION_HINT": {"fp32": "f32", "bf16": "bf16"}[precision]}
 
 
 class OpenVinoBackend(_OnnxBackend):
@@ -92,11 +93,12 @@ class OpenVinoBackend(_OnnxBackend):
 
     name = "openvino"
 
-    def _load(self, path: Path, threads: int) -> None:
+    def _load(self, path: Path, threads: int, precision: str) -> None:
         import openvino
 
         core = openvino.Core()
-        self.compiled = core.compile_model(core.read_model(str(path)), "CPU", openvino_config(threads))
+        self.compiled = core.compile_model(core.read_model(str(path)), "CPU",
+                                           openvino_config(threads, precision))
         self.request = self.compiled.create_infer_request()
 
     def _run(self, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
@@ -116,10 +118,12 @@ def make_backend(name: str, model: CascadeStereo, device: torch.device, precisio
         raise ValueError(f"compile applies to backend torch, not {name}")
     if device.type != "cpu":
         raise ValueError(f"backend {name} runs on the CPU; use device cpu (or backend torch for {device})")
-    if precision != "fp32":
-        raise ValueError(f"backend {name} runs fp32; use precision fp32 (or backend torch for {precision})")
+    allowed = ("fp32", "bf16") if name == "openvino" else ("fp32",)
+    if precision not in allowed:
+        raise ValueError(f"backend {name} runs {' or '.join(allowed)}; use precision fp32 "
+                         f"(or backend torch for {precision})")
     try:
         cls = OnnxRuntimeBackend if name == "onnxruntime" else OpenVinoBackend
-        return cls(model, torch.get_num_threads())
+        return cls(model, torch.get_num_threads(), precision)
     except ImportError as exc:
         raise ValueError(f"backend {name} needs the {exc.name} package: pip install {exc.name}") from None

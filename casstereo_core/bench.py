@@ -4,7 +4,7 @@ Each (method, size) runs in a fresh subprocess, so CPU peak RSS is that configur
 own; CUDA reports max allocated memory. Latency: warm-up runs, then the median and p95 of
 repeated runs of ``predict`` (pre-processing, network, post-processing), per section.
 A method is ``sgbm`` or ``PRESET[:VARIANT][@SCALE]``, VARIANT a backend (torch, onnxruntime,
-openvino) or ``compile`` (torch.compile), SCALE the network's input scale (``predict``'s
+openvino), ``compile`` (torch.compile) or ``openvino-bf16`` (OpenVINO in bf16), SCALE the network's input scale (``predict``'s
 ``scale``, outputs stay full size); trained presets (shipped weights) also get their
 EPE on held-out synthetic pairs. Writes bench.md, bench.json and bench.png (memory and time
 against resolution) and prints the table with the cascade / single-volume and
@@ -33,7 +33,9 @@ DEFAULT_METHODS = "gwcnet_cas,gwcnet,psmnet_cas,psmnet,light_cas,light_cas:onnxr
 PAIRS = {"gwcnet_cas": "gwcnet", "psmnet_cas": "psmnet"}
 DEFAULT_PRESET = "light_cas"
 SGBM_DISPARITIES = 128
-VARIANTS = (*BACKENDS, "compile")
+VARIANT_BACKENDS = {**{name: name for name in BACKENDS}, "compile": "torch",
+                    "openvino-bf16": "openvino"}  # variant -> backend
+VARIANTS = tuple(VARIANT_BACKENDS)
 ACCURACY_SIZE = (256, 512)
 MIN_RISE_MB = 16.0  # a smaller memory rise (SGBM's) makes no meaningful denominator
 
@@ -79,8 +81,9 @@ def make_runner(method: str, device: str, precision: str) -> Any:
     variant = variant or "torch"
     if variant not in VARIANTS:
         raise ValueError(f"unknown variant {variant!r} in {method!r}; use one of {', '.join(VARIANTS)}")
-    options = {"device": device, "precision": precision, "compile": variant == "compile",
-               "backend": "torch" if variant == "compile" else variant}
+    options = {"device": device, "compile": variant == "compile",
+               "precision": "bf16" if variant == "openvino-bf16" else precision,
+               "backend": VARIANT_BACKENDS[variant]}
     if shipped_weights(preset).is_file():
         estimator = StereoEstimator.from_pretrained(preset=preset, **options)
     else:

@@ -40,9 +40,19 @@ def test_backend_matches_torch(backend, pair, reference):
     assert np.nanmax(capped) <= 40.0 + 1e-3 < np.nanmax(reference[None].disparity)
 
 
+def test_openvino_bf16_runs_close_to_torch(pair, reference):
+    """bf16 where the CPU has bf16 instructions (AMX, AVX-512 BF16), fp32 elsewhere."""
+    est = StereoEstimator.from_pretrained(backend="openvino", precision="bf16")
+    out = est.predict(*pair)
+    expected = reference[None].disparity
+    both = np.isfinite(out.disparity) & np.isfinite(expected)
+    assert both.mean() > 0.99 and np.abs(out.disparity - expected)[both].mean() < 0.5
+
+
 @pytest.mark.parametrize("kwargs, message", [
     ({"backend": "tensorrt"}, "unknown backend 'tensorrt'; use torch, onnxruntime, openvino"),
-    ({"backend": "onnxruntime", "precision": "bf16"}, "backend onnxruntime runs fp32"),
+    ({"backend": "onnxruntime", "precision": "bf16"}, "backend onnxruntime runs fp32;"),
+    ({"backend": "openvino", "precision": "fp16"}, "fp16 needs a CUDA device"),
     ({"backend": "openvino", "compile": True}, "compile applies to backend torch, not openvino"),
 ])
 def test_bad_backend_combinations(kwargs, message):

@@ -3,6 +3,8 @@ the plot; `casstereo bench-node`: the real node's overhead over DDS."""
 import json
 import os
 
+import pytest
+
 from casstereo_core.cli import main
 from casstereo_core.imageio import read_image
 
@@ -68,3 +70,11 @@ def test_profile_splits_flops_and_time_into_blocks(tmp_path, capsys):
     assert (out / "profile.md").read_text() in printed
     assert main(["profile", "--backends", "tensorrt", "--out", str(out)]) == 2
     assert "unknown backend 'tensorrt'" in capsys.readouterr().err
+
+
+def test_bench_variants_pick_backend_and_precision():
+    from casstereo_core.bench import make_runner
+    runner = make_runner("light_cas:openvino-bf16", "cpu", "fp32")
+    assert runner.backend.name == "openvino" and runner.precision == "bf16"
+    with pytest.raises(ValueError, match="unknown variant 'tensorrt' in 'light_cas:tensorrt'"):
+        make_runner("light_cas:tensorrt", "cpu", "fp32")
