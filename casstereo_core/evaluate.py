@@ -228,6 +228,12 @@ def sources_markdown(reports: dict[str, EvalReport]) -> str:
                                              for title, report in reports.items()])
 
 
+def sources_summary(reports: dict[str, EvalReport]) -> str:
+    """Each source's overall table and note under a "## title" heading (what the CLIs print)."""
+    return "\n".join(f"## {title}\n\n{report.summary_markdown()}"
+                     for title, report in reports.items())
+
+
 def sources_json(reports: dict[str, EvalReport]) -> str:
     """All sources' reports as JSON: {"dense": true, "sources": {title: report}} (NaN as null)."""
     document = {"dense": True,
@@ -396,8 +402,7 @@ def run(args: argparse.Namespace) -> int:
     reports = evaluate_sources(methods, sources, panel_dir, scale=args.scale)
     write_bytes_atomic(Path(args.out) / "eval.md", sources_markdown(reports).encode())
     write_bytes_atomic(Path(args.out) / "eval.json", sources_json(reports).encode())
-    for title, report in reports.items():
-        print(f"## {title}\n\n{report.summary_markdown()}")
+    print(sources_summary(reports))
     if not any(report.pairs for report in reports.values()):
         skipped = sum(len(report.skipped) for report in reports.values())
         print(f"error: no pair could be evaluated ({skipped} skipped)", file=sys.stderr)

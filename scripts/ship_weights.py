@@ -15,7 +15,7 @@ from pathlib import Path
 
 from casstereo_core import StereoEstimator
 from casstereo_core.evaluate import (NETWORK_NAME, SGBM_NAME, default_sources, evaluate_sources,
-                                     sources_markdown)
+                                     sources_markdown, sources_summary)
 from casstereo_core.imageio import write_bytes_atomic
 from casstereo_core.sgbm import SGBM
 from casstereo_core.weights import read_weights, save_weights, shipped_weights
@@ -32,8 +32,7 @@ def evaluate(weights: Path, synthetic: int, data: list[Path], out: Path) -> dict
     methods = {NETWORK_NAME: StereoEstimator.from_pretrained(weights=weights), SGBM_NAME: SGBM()}
     reports = evaluate_sources(methods, default_sources(synthetic, data), out / "panels")
     write_bytes_atomic(out / "eval.md", sources_markdown(reports).encode())
-    for title, report in reports.items():
-        print(f"## {title}\n\n{report.summary_markdown()}")
+    print(sources_summary(reports))
     return {title: {m: _rounded(report.overall[m]) for m in report.methods}
             for title, report in reports.items()}
 
