@@ -88,16 +88,24 @@ class CascadeStage(nn.Module):
         Correlation is fused with the warping where the planes allow it (uniform planes, or
         windows narrow enough, see ``window_taps``); otherwise, and for the concatenated
         features, the volume is built one plane at a time, so the warped right features (C
-        channels per plane) never exist for all planes at once.
+        channels per plane) never exist for all planes at once. A correlation-only volume is
+        stacked from its planes, one that also holds concatenated features is written into.
         """
         spec = self.spec
         if spec.correlation == "cosine":
             left = (normalize_groups(left[0], spec.groups), left[1])
             right = (normalize_groups(right[0], spec.groups), right[1])
         b, _, h, w = right[0].shape
-        volume = right[0].new_empty(b, spec.volume_channels, planes.shape[1], h, w)
         taps = 0 if uniform is not None else self.window_taps(planes)
         fused = spec.groups > 0 and (uniform is not None or taps > 0)
+        if not spec.concat:  # the correlation is the whole volume: its planes are stacked
+            if uniform is not None:
+                return torch.stack(list(shifted_correlation(left[0], right[0], uniform, spec.groups)), dim=2)
+            if fused:
+                return windowed_correlation(left[0], right[0], planes, spec.groups, taps)
+            return torch.cat([groupwise_correlation(left[0], warp_right(right[0], planes[:, d:d + 1])[0], spec.groups)
+                              for d in range(planes.shape[1])], dim=2)
+        volume = right[0].new_empty(b, spec.volume_channels, planes.shape[1], h, w)
         if fused and uniform is not None:
             for d, plane in enumerate(shifted_correlation(left[0], right[0], uniform, spec.groups)):
                 volume[:, :spec.groups, d] = plane

@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F
 
 from .volumes import group_mean
-from .warping import sources
+from .warping import gather_columns, sources
 
 
 def shifted_correlation(left: torch.Tensor, right: torch.Tensor, planes: Sequence[float],
@@ -65,20 +65,18 @@ def windowed_correlation(left: torch.Tensor, right: torch.Tensor, planes: torch.
     ``taps - 1`` pixels (see ``window_taps``).
 
     The right features are gathered at ``taps`` consecutive integer taps from each pixel's
-    lowest source column, each tap correlated once; every plane then interpolates two of those
-    G-channel correlations.
+    lowest source column, each tap correlated once; every plane then interpolates the G-channel
+    correlations of the two taps around its source.
     left, right: B x C x H x W; planes: B x D x H x W in these pixels. Returns B x G x D x H x W.
     """
-    b, c, h, w = right.shape
+    w = right.shape[-1]
     source, valid = sources(planes, w)
-    floor = source.floor()
-    lowest = floor.amin(dim=1, keepdim=True)
-    correlations = []
+    lowest = source.floor().amin(dim=1, keepdim=True)
+    # Each plane's source lies between taps t and t + 1 from the lowest; the interpolation is
+    # the tent weights max(0, 1 - |position - t|) over all taps: elementwise, no gather.
+    position = source - lowest
+    volume = torch.zeros((), dtype=left.dtype, device=left.device)
     for t in range(taps):
-        column = (lowest + t).clamp(0, w - 1).long().expand(b, c, h, w)
-        correlations.append(group_mean(left * torch.gather(right, 3, column), groups))
-    stacked = torch.stack(correlations, dim=2)
-    offset = (floor - lowest).long().clamp(max=taps - 2).unsqueeze(1).expand(b, groups, -1, h, w)
-    near = torch.gather(stacked, 2, offset)
-    far = torch.gather(stacked, 2, offset + 1)
-    return torch.lerp(near, far, (source - floor).unsqueeze(1)) * valid.unsqueeze(1).to(near.dtype)
+        tap = group_mean(left * gather_columns(right, (lowest + t).clamp(0, w - 1)), groups)
+        volume = volume + tap.unsqueeze(2) * (1 - (position - t).abs()).clamp_min(0).unsqueeze(1)
+    return volume * valid.unsqueeze(1).to(volume.dtype)

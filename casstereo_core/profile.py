@@ -28,7 +28,7 @@ from .imageio import write_bytes_atomic
 from .presets import load_preset
 from .weights import load_into, read_weights, shipped_weights
 
-BACKENDS = ("torch", "openvino")
+BACKENDS = ("torch", "openvino", "openvino-bf16")
 
 
 def _count_mkldnn_convolutions() -> None:
@@ -132,8 +132,9 @@ def torch_times(model: CascadeStereo, left: torch.Tensor, right: torch.Tensor, r
 
 
 def openvino_times(model: CascadeStereo, left: torch.Tensor, right: torch.Tensor, repeats: int,
-                   threads: int) -> dict[str, float]:
-    """Milliseconds per block from OpenVINO's performance counters (median over repeats)."""
+                   threads: int, precision: str = "fp32") -> dict[str, float]:
+    """Milliseconds per block from OpenVINO's performance counters (median over repeats),
+    inference in ``precision`` (fp32 or bf16)."""
     import openvino
 
     from .backends import openvino_config
@@ -142,7 +143,7 @@ def openvino_times(model: CascadeStereo, left: torch.Tensor, right: torch.Tensor
         path = export_onnx(model, Path(folder) / "model.onnx")
         core = openvino.Core()
         compiled = core.compile_model(core.read_model(str(path)), "CPU",
-                                      {**openvino_config(threads), "PERF_COUNT": True})
+                                      {**openvino_config(threads, precision), "PERF_COUNT": True})
     request = compiled.create_infer_request()
     feeds = {"left": left.numpy(), "right": right.numpy(),
              "max_disparity": np.array(model.preset.max_disparity, dtype=np.float32)}
@@ -213,7 +214,8 @@ def run(args: argparse.Namespace) -> int:
         if backend == "torch":
             times[backend] = torch_times(model, left, right, args.repeats)
         else:
-            times[backend] = openvino_times(model, left, right, args.repeats, torch.get_num_threads())
+            times[backend] = openvino_times(model, left, right, args.repeats, torch.get_num_threads(),
+                                            "bf16" if backend == "openvino-bf16" else "fp32")
     table = to_markdown(preset.name, (w, h), len(preset.stages), gflop, times)
     args.out.mkdir(parents=True, exist_ok=True)
     write_bytes_atomic(args.out / "profile.md", table.encode())

@@ -143,7 +143,7 @@ class CostAggregation2D(nn.Module):
         scores = scored_heads(x, self.hourglasses, self.heads, all_heads)
         if self.prior_gain is None:
             return scores
-        prior = volume[:, :self.groups].mean(dim=1)
+        prior = (volume if c == self.groups else volume[:, :self.groups]).mean(dim=1)
         if d != self.planes:
             prior = F.interpolate(prior.unsqueeze(1), size=(self.planes, h, w), mode="trilinear",
                                   align_corners=False).squeeze(1)

@@ -44,6 +44,18 @@ def warp_right(right: torch.Tensor, disparity: torch.Tensor) -> tuple[torch.Tens
     return warped * valid.to(warped.dtype), valid
 
 
+def gather_columns(right: torch.Tensor, column: torch.Tensor) -> torch.Tensor:
+    """Right features at one integer column per pixel, every channel (a GridSample in nearest
+    mode on row centres: exact for integer columns, and in OpenVINO a vector kernel where a
+    gather of broadcast indices is a reference one).
+    right: B x C x H x W; column: B x 1 x H x W integer-valued, in [0, W - 1]. Returns B x C x H x W."""
+    b, c, h, w = right.shape
+    gx = column[:, 0] * (2.0 / max(w - 1, 1)) - 1.0
+    rows = torch.arange(h, device=right.device, dtype=column.dtype) * (2.0 / max(h - 1, 1)) - 1.0
+    grid = torch.stack([gx, rows.view(1, h, 1).expand(b, h, w)], dim=-1)
+    return F.grid_sample(right, grid, mode="nearest", padding_mode="zeros", align_corners=True)
+
+
 def _grid_sampled(right: torch.Tensor, source: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """warp_right as one GridSample on row centres: the exported graph's form (OpenVINO runs
     it faster than gathers of broadcast indices; eager PyTorch runs the gathers faster).
