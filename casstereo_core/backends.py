@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -11,6 +12,9 @@ import torch
 from .cascade import CascadeStereo
 from .export import export_onnx, output_names
 from .timing import Timer
+
+if TYPE_CHECKING:
+    import openvino
 
 BACKENDS = ("torch", "onnxruntime", "openvino")
 PRECISIONS = {"fp32": None, "fp16": torch.float16, "bf16": torch.bfloat16}
@@ -88,20 +92,36 @@ def openvino_config(threads: int, precision: str = "fp32") -> dict[str, object]:
             "INFERENCE_PRECISION_HINT": {"fp32": "f32", "bf16": "bf16"}[precision]}
 
 
+def compile_openvino(model: openvino.Model, size: tuple[int, int], config: dict[str, object]) -> openvino.CompiledModel:
+    """The exported network compiled for one input size H x W (static shapes: in bf16 about
+    10 % faster than the dynamic graph, in fp32 the same)."""
+    import openvino
+
+    static = model.clone()
+    shape = [1, 3, *size]
+    static.reshape({"left": shape, "right": shape, "max_disparity": []})
+    return openvino.Core().compile_model(static, "CPU", config)
+
+
 class OpenVinoBackend(_OnnxBackend):
-    """OpenVINO's CPU plugin."""
+    """OpenVINO's CPU plugin, compiled for the input size on its first frame of that size
+    (about a second; the last size's network is kept)."""
 
     name = "openvino"
 
     def _load(self, path: Path, threads: int, precision: str) -> None:
         import openvino
 
-        core = openvino.Core()
-        self.compiled = core.compile_model(core.read_model(str(path)), "CPU",
-                                           openvino_config(threads, precision))
-        self.request = self.compiled.create_infer_request()
+        self.model = openvino.Core().read_model(str(path))
+        self.config = openvino_config(threads, precision)
+        self.size: tuple[int, int] | None = None
 
     def _run(self, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
+        size = feeds["left"].shape[-2:]
+        if size != self.size:
+            self.compiled = compile_openvino(self.model, size, self.config)
+            self.request = self.compiled.create_infer_request()
+            self.size = size
         result = self.request.infer(feeds)
         return [result[self.compiled.output(name)] for name in self.outputs]
 

@@ -137,13 +137,12 @@ def openvino_times(model: CascadeStereo, left: torch.Tensor, right: torch.Tensor
     inference in ``precision`` (fp32 or bf16)."""
     import openvino
 
-    from .backends import openvino_config
+    from .backends import compile_openvino, openvino_config
     from .export import export_onnx
     with tempfile.TemporaryDirectory(prefix="casstereo-") as folder:
         path = export_onnx(model, Path(folder) / "model.onnx")
-        core = openvino.Core()
-        compiled = core.compile_model(core.read_model(str(path)), "CPU",
-                                      {**openvino_config(threads, precision), "PERF_COUNT": True})
+        compiled = compile_openvino(openvino.Core().read_model(str(path)), tuple(left.shape[-2:]),
+                                    {**openvino_config(threads, precision), "PERF_COUNT": True})
     request = compiled.create_infer_request()
     feeds = {"left": left.numpy(), "right": right.numpy(),
              "max_disparity": np.array(model.preset.max_disparity, dtype=np.float32)}

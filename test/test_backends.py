@@ -40,6 +40,19 @@ def test_backend_matches_torch(backend, pair, reference):
     assert np.nanmax(capped) <= 40.0 + 1e-3 < np.nanmax(reference[None].disparity)
 
 
+@pytest.mark.parametrize("backend", ["onnxruntime", "openvino"])
+def test_backend_follows_a_change_of_input_size(backend, pair):
+    """OpenVINO compiles per input size: a frame of a new size runs at that size, and the
+    first size again after it."""
+    est, torch_est = StereoEstimator.from_pretrained(backend=backend), StereoEstimator.from_pretrained()
+    for left, right in [(v[:128, :256] for v in pair), pair]:
+        out, expected = est.predict(left, right), torch_est.predict(left, right)
+        assert out.disparity.shape == left.shape[:2]
+        both = np.isfinite(out.disparity) & np.isfinite(expected.disparity)
+        assert both.mean() > 0.99
+        assert np.abs(out.disparity - expected.disparity)[both].mean() < PARITY_PX
+
+
 def test_openvino_bf16_runs_close_to_torch(pair, reference):
     """bf16 where the CPU has bf16 instructions (AMX, AVX-512 BF16), fp32 elsewhere."""
     est = StereoEstimator.from_pretrained(backend="openvino", precision="bf16")
