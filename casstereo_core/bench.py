@@ -2,7 +2,9 @@
 
 Each (method, size) runs in a fresh subprocess, so CPU peak RSS is that configuration's
 own; CUDA reports max allocated memory. Latency: warm-up runs, then the median and p95 of
-repeated runs of ``predict`` (pre-processing, network, post-processing), per section.
+repeated runs of ``predict`` (pre-processing, network, post-processing), per section; the
+default preset's variants at 640x480 alternate frame by frame with SGBM in their process,
+which gives their latency ratio to SGBM.
 A method is ``sgbm`` or ``PRESET[:VARIANT][@SCALE]``, VARIANT a backend (torch, onnxruntime,
 openvino), ``compile`` (torch.compile) or ``openvino-bf16`` (OpenVINO in bf16), SCALE the network's input scale (``predict``'s
 ``scale``, outputs stay full size); trained presets (shipped weights) also get their
@@ -38,6 +40,7 @@ VARIANT_BACKENDS = {**{name: name for name in BACKENDS}, "compile": "torch",
 VARIANTS = tuple(VARIANT_BACKENDS)
 ACCURACY_SIZE = (256, 512)
 MIN_RISE_MB = 16.0  # a smaller memory rise (SGBM's) makes no meaningful denominator
+SGBM_BAR_SIZE = (640, 480)  # where the default preset is compared with SGBM
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -92,12 +95,17 @@ def make_runner(method: str, device: str, precision: str) -> Any:
 
 
 def measure(method: str, width: int, height: int, device: str, precision: str, warmup: int,
-            repeats: int) -> dict[str, Any]:
+            repeats: int, beside_sgbm: bool = False) -> dict[str, Any]:
     """One configuration in this process: timings (median, p95 per section) and memory
-    (peak RSS, and its rise above the RSS once model and images are loaded; CUDA: max allocated)."""
+    (peak RSS, and its rise above the RSS once model and images are loaded; CUDA: max allocated).
+    ``beside_sgbm``: SGBM also runs on the frame after each run, its median total is
+    ``sgbm_ms`` (frame by frame alternation: a ratio that the machine's drift cancels out of)."""
     import torch
     left, right = sample_pair(width, height)
     runner = make_runner(method, device, precision)
+    sgbm = make_runner("sgbm", device, precision) if beside_sgbm else None
+    if sgbm is not None:
+        sgbm.predict(left, right)  # its buffers count as loaded, not as the method's
     cuda = device.startswith("cuda")
     rss_loaded = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     for _ in range(warmup):
@@ -105,12 +113,17 @@ def measure(method: str, width: int, height: int, device: str, precision: str, w
     if cuda:
         torch.cuda.reset_peak_memory_stats()
     samples: dict[str, list[float]] = {}
+    sgbm_totals: list[float] = []
     for _ in range(repeats):
         for key, value in runner.predict(left, right).timings_ms.items():
             samples.setdefault(key, []).append(value)
+        if sgbm is not None:
+            sgbm_totals.append(sgbm.predict(left, right).timings_ms["total"])
     result = {"method": method, "width": width, "height": height, "device": device,
               "timings_ms": {k: {"median": float(np.median(v)), "p95": float(np.percentile(v, 95))}
                              for k, v in samples.items()}}
+    if sgbm_totals:
+        result["sgbm_ms"] = float(np.median(sgbm_totals))
     if cuda:
         result["peak_mb"] = result["inference_mb"] = torch.cuda.max_memory_allocated() / 2 ** 20
     else:
@@ -134,13 +147,23 @@ def accuracy(method: str, device: str, precision: str, pairs: int) -> dict[str, 
     return {"epe": err_sum / max(count, 1), "bad2": 100.0 * bad / max(count, 1), "pairs": pairs}
 
 
-def _run_one(kind: str, method: str, size: tuple[int, int], args: argparse.Namespace) -> dict[str, Any]:
+def beside_sgbm(method: str, size: tuple[int, int], methods: list[str]) -> bool:
+    """Whether the method's latency is taken against SGBM in its own process: the default
+    preset's variants at SGBM_BAR_SIZE, when SGBM is benchmarked too."""
+    return ("sgbm" in methods and method.partition("@")[0].partition(":")[0] == DEFAULT_PRESET
+            and size == SGBM_BAR_SIZE)
+
+
+def _run_one(kind: str, method: str, size: tuple[int, int], args: argparse.Namespace,
+             methods: list[str] | None = None) -> dict[str, Any]:
     """``kind`` (measure | accuracy) of one method in a fresh subprocess; errors become an "error" entry."""
     command = [sys.executable, "-m", "casstereo_core.bench", f"--{kind}", method, f"{size[0]}x{size[1]}",
                "--device", args.device, "--precision", args.precision, "--warmup", str(args.warmup),
                "--repeats", str(args.repeats), "--accuracy-pairs", str(args.accuracy_pairs)]
     if args.threads:
         command += ["--threads", str(args.threads)]
+    if kind == "measure" and beside_sgbm(method, size, methods or []):
+        command.append("--beside-sgbm")
     done = subprocess.run(command, capture_output=True, text=True)
     if done.returncode != 0:
         reason = (done.stderr.strip().splitlines() or ["no output"])[-1]
@@ -154,14 +177,14 @@ def _ratio_rows(results: list[dict[str, Any]]) -> list[str]:
     pairs = [(cascade, single, w, h) for cascade, single in PAIRS.items()
              for (m, w, h) in sorted(index) if m == cascade and (single, w, h) in index]
     pairs += [(m, "sgbm", w, h) for (m, w, h) in sorted(index)
-              if m.partition("@")[0].partition(":")[0] == DEFAULT_PRESET and (w, h) == (640, 480)
+              if m.partition("@")[0].partition(":")[0] == DEFAULT_PRESET and (w, h) == SGBM_BAR_SIZE
               and ("sgbm", w, h) in index]
     rows = []
     for a, b, w, h in pairs:
         r, s = index[(a, w, h)], index[(b, w, h)]
         rise = (f"{r['inference_mb'] / s['inference_mb']:.2f}" if s["inference_mb"] >= MIN_RISE_MB else "-")
-        rows.append(f"| {a} / {b} | {w}x{h} | {rise} | {r['peak_mb'] / s['peak_mb']:.2f} | "
-                    f"{r['timings_ms']['total']['median'] / s['timings_ms']['total']['median']:.2f} |")
+        latency = r["timings_ms"]["total"]["median"] / r.get("sgbm_ms", s["timings_ms"]["total"]["median"])
+        rows.append(f"| {a} / {b} | {w}x{h} | {rise} | {r['peak_mb'] / s['peak_mb']:.2f} | {latency:.2f} |")
     return rows
 
 
@@ -184,6 +207,10 @@ def to_markdown(results: list[dict[str, Any]], accuracies: dict[str, dict[str, A
     if ratios:
         lines += ["", "| ratio | size | inference memory | peak RSS | latency |", "| --- | --- | --- | --- | --- |",
                   *ratios]
+        if any("sgbm_ms" in r for r in results):
+            lines += ["", "Latency / SGBM: SGBM timed on the same frame after each run, in the method's process "
+                          "(median " + ", ".join(f"{r['sgbm_ms']:.0f}" for r in results if "sgbm_ms" in r)
+                      + " ms beside each method)."]
     scored = {m: a for m, a in accuracies.items() if a}
     if scored:
         pairs = next(iter(scored.values())).get("pairs", "?")
@@ -253,7 +280,7 @@ def run(args: argparse.Namespace) -> int:
     for size in sizes:
         for method in methods:
             bar.set_postfix_str(f"{method} {size[0]}x{size[1]}")
-            results.append(_run_one("measure", method, size, args))
+            results.append(_run_one("measure", method, size, args, methods))
             bar.update(1)
     for method in scored:
         bar.set_postfix_str(f"{method} accuracy")
@@ -279,6 +306,7 @@ def _one(argv: list[str]) -> int:
     group = parser.add_mutually_exclusive_group(required=True)
     group.add_argument("--measure", nargs=2, metavar=("METHOD", "WxH"))
     group.add_argument("--accuracy", nargs=2, metavar=("METHOD", "WxH"))
+    parser.add_argument("--beside-sgbm", action="store_true")
     add_arguments(parser)
     args = parser.parse_args(argv)
     if args.threads:
@@ -288,7 +316,8 @@ def _one(argv: list[str]) -> int:
     start = time.perf_counter()
     if args.measure:
         width, height = parse_size(args.measure[1])
-        result = measure(args.measure[0], width, height, args.device, args.precision, args.warmup, args.repeats)
+        result = measure(args.measure[0], width, height, args.device, args.precision, args.warmup, args.repeats,
+                         args.beside_sgbm)
     else:
         result = {"method": args.accuracy[0],
                   "accuracy": accuracy(args.accuracy[0], args.device, args.precision, args.accuracy_pairs)}

@@ -66,17 +66,43 @@ def windowed_correlation(left: torch.Tensor, right: torch.Tensor, planes: torch.
 
     The right features are gathered at ``taps`` consecutive integer taps from each pixel's
     lowest source column, each tap correlated once; every plane then interpolates the G-channel
-    correlations of the two taps around its source.
+    correlations of the two taps around its source. An exported graph gathers and
+    interpolates without index tensors (``tent_interpolation``), which OpenVINO runs faster
+    for few taps; eager PyTorch gathers, whose cost does not grow with the taps.
     left, right: B x C x H x W; planes: B x D x H x W in these pixels. Returns B x G x D x H x W.
     """
-    w = right.shape[-1]
+    b, c, h, w = right.shape
     source, valid = sources(planes, w)
     lowest = source.floor().amin(dim=1, keepdim=True)
-    # Each plane's source lies between taps t and t + 1 from the lowest; the interpolation is
-    # the tent weights max(0, 1 - |position - t|) over all taps: elementwise, no gather.
-    position = source - lowest
-    volume = torch.zeros((), dtype=left.dtype, device=left.device)
+    exported = torch.onnx.is_in_onnx_export()
+    correlations = []
     for t in range(taps):
-        tap = group_mean(left * gather_columns(right, (lowest + t).clamp(0, w - 1)), groups)
-        volume = volume + tap.unsqueeze(2) * (1 - (position - t).abs()).clamp_min(0).unsqueeze(1)
+        column = (lowest + t).clamp(0, w - 1)
+        tap = gather_columns(right, column) if exported else torch.gather(right, 3, column.long().expand(b, c, h, w))
+        correlations.append(group_mean(left * tap, groups))
+    position = source - lowest
+    volume = (tent_interpolation if exported else gathered_interpolation)(correlations, position)
     return volume * valid.unsqueeze(1).to(volume.dtype)
+
+
+def gathered_interpolation(taps: list[torch.Tensor], position: torch.Tensor) -> torch.Tensor:
+    """Linear interpolation of tap correlations at fractional tap positions, gathering the two
+    taps around each. taps: T tensors B x G x H x W; position: B x D x H x W in [0, T - 1]
+    (clamped there). Returns B x G x D x H x W."""
+    stacked = torch.stack(taps, dim=2)
+    b, g, t, h, w = stacked.shape
+    near = position.floor().clamp(0, t - 2)
+    index = near.long().unsqueeze(1).expand(b, g, -1, h, w)
+    low, high = torch.gather(stacked, 2, index), torch.gather(stacked, 2, index + 1)
+    return torch.lerp(low, high, (position - near).unsqueeze(1))
+
+
+def tent_interpolation(taps: list[torch.Tensor], position: torch.Tensor) -> torch.Tensor:
+    """``gathered_interpolation`` as the sum of the taps with tent weights
+    ``max(0, 1 - |position - t|)``: elementwise, T products per plane."""
+    volume = torch.zeros((), dtype=taps[0].dtype, device=taps[0].device)
+    for t, tap in enumerate(taps):
+        volume = volume + tap.unsqueeze(2) * (1 - (position - t).abs()).clamp_min(0).unsqueeze(1)
+    return volume
+
+

@@ -34,6 +34,19 @@ def test_bench_writes_table_json_and_plot(tmp_path, capsys):
     assert read_image(out / "bench.png").shape[2] == 3
 
 
+def test_default_preset_is_timed_beside_sgbm_at_640x480(tmp_path, capsys):
+    out = tmp_path / "bench"
+    assert main(["bench", "--sizes", "640x480", "--methods", "light_cas:openvino@0.25,sgbm", "--repeats", "2",
+                 "--warmup", "0", "--accuracy-pairs", "0", "--threads", "2", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    method, sgbm = json.loads((out / "bench.json").read_text())["results"]
+    assert method["sgbm_ms"] > 0 and "sgbm_ms" not in sgbm
+    ratio = method["timings_ms"]["total"]["median"] / method["sgbm_ms"]
+    assert f"| light_cas:openvino@0.25 / sgbm | 640x480 | - | " in printed
+    assert printed.split("| light_cas:openvino@0.25 / sgbm | 640x480 |")[1].split("\n")[0].endswith(f" {ratio:.2f} |")
+    assert "SGBM timed on the same frame after each run" in printed
+
+
 def test_bench_node_reports_overhead_beyond_predict(tmp_path, capsys, monkeypatch):
     from ros_helpers import REPO, domain_id
 

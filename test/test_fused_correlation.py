@@ -5,11 +5,12 @@ import pytest
 import torch
 
 from casstereo_core.cascade import CascadeStage
-from casstereo_core.fused_correlation import shifted_correlation, window_taps, windowed_correlation
+from casstereo_core.fused_correlation import (gathered_interpolation, shifted_correlation, tent_interpolation,
+                                              window_taps, windowed_correlation)
 from casstereo_core.hypotheses import residual_hypotheses, volume_hypotheses
 from casstereo_core.presets import load_preset
 from casstereo_core.volumes import groupwise_correlation, normalize_groups
-from casstereo_core.warping import warp_right
+from casstereo_core.warping import gather_columns, warp_right
 
 
 def _features(seed, shape=(2, 8, 5, 37)):
@@ -52,6 +53,20 @@ def test_windowed_correlation_matches_warping_every_plane():
     span = 7 * 0.6
     fused = windowed_correlation(left, right, planes, 2, window_taps(span))
     _same_value_and_gradient(fused, _reference(left, right, planes, 2), (left, right))
+
+
+def test_exported_forms_equal_the_gathers():
+    """The exported graph's tap sampling (nearest GridSample) and tent-weight interpolation
+    equal eager PyTorch's gathers, in value and gradient."""
+    g = torch.Generator().manual_seed(6)
+    right = torch.randn(2, 8, 5, 37, generator=g, dtype=torch.float64).requires_grad_()
+    column = torch.randint(0, 37, (2, 1, 5, 37), generator=g).to(torch.float64)
+    gathered = torch.gather(right, 3, column.long().expand(2, 8, 5, 37))
+    _same_value_and_gradient(gather_columns(right, column), gathered, (right,))
+    taps = [torch.randn(2, 4, 5, 37, generator=g, dtype=torch.float64).requires_grad_() for _ in range(5)]
+    position = torch.rand(2, 6, 5, 37, generator=g, dtype=torch.float64) * 4
+    position[0, 0, 0, :3] = torch.tensor([0.0, 2.0, 4.0])  # on the taps, the last included
+    _same_value_and_gradient(tent_interpolation(taps, position), gathered_interpolation(taps, position), taps)
 
 
 def test_window_taps_cover_windows_whose_ends_fall_on_integers():
