@@ -93,8 +93,8 @@ def openvino_config(threads: int, precision: str = "fp32") -> dict[str, object]:
 
 
 def compile_openvino(model: openvino.Model, size: tuple[int, int], config: dict[str, object]) -> openvino.CompiledModel:
-    """The exported network compiled for one input size H x W (static shapes: in bf16 about
-    10 % faster than the dynamic graph, in fp32 the same)."""
+    """The exported network compiled for one input size H x W (static shapes: in bf16 10-20 %
+    faster than the dynamic graph, in fp32 the same)."""
     import openvino
 
     static = model.clone()

@@ -6,8 +6,8 @@ repeated runs of ``predict`` (pre-processing, network, post-processing), per sec
 default preset's variants at 640x480 alternate frame by frame with SGBM in their process,
 which gives their latency ratio to SGBM.
 A method is ``sgbm`` or ``PRESET[:VARIANT][@SCALE]``, VARIANT a backend (torch, onnxruntime,
-openvino), ``compile`` (torch.compile) or ``openvino-bf16`` (OpenVINO in bf16), SCALE the network's input scale (``predict``'s
-``scale``, outputs stay full size); trained presets (shipped weights) also get their
+openvino), ``compile`` (torch.compile) or ``openvino-bf16`` (OpenVINO in bf16), SCALE the
+network's input scale (``predict``'s ``scale``, outputs stay full size); trained presets (shipped weights) also get their
 EPE on held-out synthetic pairs. Writes bench.md, bench.json and bench.png (memory and time
 against resolution) and prints the table with the cascade / single-volume and
 default / SGBM ratios.

@@ -104,5 +104,3 @@ def tent_interpolation(taps: list[torch.Tensor], position: torch.Tensor) -> torc
     for t, tap in enumerate(taps):
         volume = volume + tap.unsqueeze(2) * (1 - (position - t).abs()).clamp_min(0).unsqueeze(1)
     return volume
-
-
