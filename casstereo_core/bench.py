@@ -155,14 +155,15 @@ def beside_sgbm(method: str, size: tuple[int, int], methods: list[str]) -> bool:
 
 
 def _run_one(kind: str, method: str, size: tuple[int, int], args: argparse.Namespace,
-             methods: list[str] | None = None) -> dict[str, Any]:
-    """``kind`` (measure | accuracy) of one method in a fresh subprocess; errors become an "error" entry."""
+             with_sgbm: bool = False) -> dict[str, Any]:
+    """``kind`` (measure | accuracy) of one method in a fresh subprocess (``with_sgbm``: SGBM
+    alternates with it, see ``measure``); errors become an "error" entry."""
     command = [sys.executable, "-m", "casstereo_core.bench", f"--{kind}", method, f"{size[0]}x{size[1]}",
                "--device", args.device, "--precision", args.precision, "--warmup", str(args.warmup),
                "--repeats", str(args.repeats), "--accuracy-pairs", str(args.accuracy_pairs)]
     if args.threads:
         command += ["--threads", str(args.threads)]
-    if kind == "measure" and beside_sgbm(method, size, methods or []):
+    if with_sgbm:
         command.append("--beside-sgbm")
     done = subprocess.run(command, capture_output=True, text=True)
     if done.returncode != 0:
@@ -280,7 +281,7 @@ def run(args: argparse.Namespace) -> int:
     for size in sizes:
         for method in methods:
             bar.set_postfix_str(f"{method} {size[0]}x{size[1]}")
-            results.append(_run_one("measure", method, size, args, methods))
+            results.append(_run_one("measure", method, size, args, beside_sgbm(method, size, methods)))
             bar.update(1)
     for method in scored:
         bar.set_postfix_str(f"{method} accuracy")
