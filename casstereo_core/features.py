@@ -27,6 +27,14 @@ def conv_bn(cin: int, cout: int, kernel: int = 3, stride: int = 1, dilation: int
     return nn.Sequential(*layers)
 
 
+def full_precision(layer: nn.Module, image: torch.Tensor) -> torch.Tensor:
+    """``layer(image)`` in fp32 even under bf16 autocast. For the first convolution: its weight
+    gradient sums image values over every pixel, which bf16 rounds (the backbone's gradient
+    had cosine 0.87 to fp32's with it in bf16, 0.97 in fp32, for 3 % of a training step)."""
+    with torch.autocast(image.device.type, enabled=False):
+        return layer(image.float())
+
+
 class ResidualBlock(nn.Module):
     """Two 3x3 conv_bn with an identity (or 1x1 projection) shortcut."""
 
@@ -80,7 +88,7 @@ class ResNetBackbone(nn.Module):
 
     def forward(self, image: torch.Tensor) -> dict[int, torch.Tensor]:
         """image: B x 3 x H x W normalised. Returns {2: B x 32 x H/2 x W/2, 4: B x C4 x H/4 x W/4}."""
-        half = self.layer1(self.stem(image))
+        half = self.layer1(self.stem[1:](full_precision(self.stem[0], image)))
         l2 = self.layer2(half)
         l3 = self.layer3(l2)
         l4 = self.layer4(l3)
@@ -122,7 +130,7 @@ class LightBackbone(nn.Module):
 
     def forward(self, image: torch.Tensor) -> dict[int, torch.Tensor]:
         """image: B x 3 x H x W normalised. Returns {2: .., 4: .., 8: ..} feature maps."""
-        half = self.stem(image)
+        half = full_precision(self.stem, image)
         quarter = self.layer4(half)
         return {2: half, 4: quarter, 8: self.layer8(quarter)}
 

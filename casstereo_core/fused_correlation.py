@@ -94,7 +94,7 @@ def gathered_interpolation(taps: list[torch.Tensor], position: torch.Tensor) -> 
     near = position.floor().clamp(0, t - 2)
     index = near.long().unsqueeze(1).expand(b, g, -1, h, w)
     low, high = torch.gather(stacked, 2, index), torch.gather(stacked, 2, index + 1)
-    return torch.lerp(low, high, (position - near).unsqueeze(1))
+    return torch.lerp(low, high, (position - near).unsqueeze(1).to(low.dtype))
 
 
 def tent_interpolation(taps: list[torch.Tensor], position: torch.Tensor) -> torch.Tensor:

@@ -7,10 +7,11 @@ import torch
 def soft_argmin(scores: torch.Tensor, hypotheses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Softmax over D, then the probability-weighted mean hypothesis.
 
-    scores, hypotheses: B x D x H x W (higher score = more likely).
+    scores, hypotheses: B x D x H x W (higher score = more likely). Computed in fp32 whatever
+    the scores' precision (bf16 under autocast), so sub-pixel estimates keep their precision.
     Returns (disparity B x 1 x H x W, probability B x D x H x W).
     """
-    probability = torch.softmax(scores, dim=1)
+    probability = torch.softmax(scores.float(), dim=1)
     disparity = (probability * hypotheses).sum(dim=1, keepdim=True)
     return disparity, probability
 

@@ -105,6 +105,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenes", default="full", choices=["simple", "full"],
                         help="scene generator level (simple: a first curriculum phase)")
     parser.add_argument("--device", default="auto")
+    parser.add_argument("--precision", default="fp32", choices=["fp32", "bf16"],
+                        help="bf16: the network's forward pass under bf16 autocast, weights, loss and "
+                             "optimiser in fp32 (CPUs with AMX or AVX-512 BF16, CUDA from Ampere)")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     parser.add_argument("--workers", type=int, default=1, help="data loader processes")
     parser.add_argument("--checkpoint-minutes", type=float, default=5.0)
@@ -181,6 +184,11 @@ def hardware(device: torch.device) -> str:
     return f"{platform.processor() or platform.machine()} CPU, {torch.get_num_threads()} threads"
 
 
+def precision_text(precisions: list[list]) -> str:
+    """The run's precisions from the steps they began, e.g. 'fp32 from step 0, bf16 from step 2400'."""
+    return ", ".join(f"{name} from step {start}" for start, name in precisions)
+
+
 def validate(model: CascadeStereo, pairs: list, device: torch.device) -> tuple[float, float]:
     """EPE and bad-2 (%) over the held-out pairs' valid pixels."""
     from .estimator import StereoEstimator
@@ -229,7 +237,7 @@ def run(args: argparse.Namespace) -> int:
     model = channels_last_2d(build_model(preset).to(device))
     optimizer = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, recipe.schedule)
-    step, minutes_before, history = 0, 0.0, []
+    step, minutes_before, history, precisions = 0, 0.0, [], []
     if args.init:
         history = init_from(model, args.init, preset)
     if args.resume:
@@ -241,6 +249,9 @@ def run(args: argparse.Namespace) -> int:
         scheduler.load_state_dict(state["scheduler"])
         step, minutes_before = int(state["step"]), float(state["minutes"])
         history = json.loads(state.get("history", "[]"))
+        precisions = json.loads(state.get("precisions", '[[0, "fp32"]]'))
+    if not precisions or precisions[-1][1] != args.precision:
+        precisions.append([step, args.precision])
     ema = WeightEMA(model, args.ema, trained=bool(args.init or args.resume)) if args.ema else None
     if ema is not None and args.resume:
         if "ema" in state:
@@ -272,7 +283,7 @@ def run(args: argparse.Namespace) -> int:
             return
         minutes = minutes_before + (time.monotonic() - started) / 60.0
         saved = {"recipe": vars(recipe), "preset": preset.to_json(), "step": step, "minutes": minutes,
-                 "history": json.dumps(history), "model": model.state_dict(),
+                 "history": json.dumps(history), "precisions": json.dumps(precisions), "model": model.state_dict(),
                  "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict()}
         if ema is not None:
             saved["ema"] = ema.state_dict()
@@ -288,7 +299,7 @@ def run(args: argparse.Namespace) -> int:
                                  "loss": "smooth-L1, stage weights " + str(list(preset.loss_weights)),
                                  "data": f"casstereo_core.data procedural scenes ({args.scenes})"},
                       "steps": step, "samples": step * recipe.batch, "train_minutes": round(minutes, 1),
-                      "hardware": hardware(device),
+                      "hardware": hardware(device), "precision": precision_text(precisions),
                       "weight_average": f"EMA, decay {ema.decay}" if ema else "none"}
         if history:
             provenance["history"] = history
@@ -320,7 +331,8 @@ def run(args: argparse.Namespace) -> int:
             batch = next(batches)
             left, right = (batch[k].to(device, memory_format=torch.channels_last) for k in ("left", "right"))
             gt = batch["disparity"].to(device).unsqueeze(1)
-            output = net(left, right, all_heads=True)
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.precision == "bf16"):
+                output = net(left, right, all_heads=True)
             loss, _ = cascade_loss(output, gt, preset.loss_weights, preset.max_disparity)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()

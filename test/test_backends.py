@@ -53,6 +53,15 @@ def test_backend_follows_a_change_of_input_size(backend, pair):
         assert np.abs(out.disparity - expected.disparity)[both].mean() < PARITY_PX
 
 
+def test_torch_bf16_autocast_runs_close_to_fp32(pair, reference):
+    est = StereoEstimator.from_pretrained(precision="bf16")
+    out = est.predict(*pair)
+    expected = reference[None].disparity
+    both = np.isfinite(out.disparity) & np.isfinite(expected)
+    assert out.disparity.dtype == np.float32 and both.mean() > 0.99
+    assert np.abs(out.disparity - expected)[both].mean() < 0.5
+
+
 def test_openvino_bf16_runs_close_to_torch(pair, reference):
     """bf16 where the CPU has bf16 instructions (AMX, AVX-512 BF16), fp32 elsewhere."""
     est = StereoEstimator.from_pretrained(backend="openvino", precision="bf16")

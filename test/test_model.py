@@ -36,8 +36,11 @@ def test_default_preset_at_kitti_size():
     assert out.disparity.shape == (375, 1242) and len(out.stages) == 3
 
 
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
 @pytest.mark.parametrize("name", casstereo_core.presets())
-def test_gradients_reach_every_parameter(name):
+def test_gradients_reach_every_parameter(name, precision):
+    """Also under bf16 autocast (`casstereo train --precision bf16`): every volume and
+    regression path accepts bf16 features."""
     preset = load_preset(name)
     torch.manual_seed(0)
     model = build_model(preset).train()
@@ -45,12 +48,39 @@ def test_gradients_reach_every_parameter(name):
     left = torch.rand(2, 3, 2 * m, 4 * m)
     right = torch.roll(left, -3, dims=-1)
     gt = torch.full((2, 1, 2 * m, 4 * m), 3.0)
-    out = model(left, right, max_disparity=2.0 * m, all_heads=True)
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+        out = model(left, right, max_disparity=2.0 * m, all_heads=True)
+    assert out.disparity.dtype == torch.float32
     loss, per_stage = cascade_loss(out, gt, preset.loss_weights, 2.0 * m)
     loss.backward()
     assert len(per_stage) == len(preset.stages) and torch.isfinite(loss)
     missing = [n for n, p in model.named_parameters() if p.grad is None or not torch.any(p.grad != 0)]
     assert not missing, f"no gradient reaches {missing[:5]}"
+
+
+def test_bf16_autocast_training_step_follows_fp32():
+    """Under bf16 autocast (as `casstereo train --precision bf16`) the trained network's
+    disparity stays in fp32 and close to fp32's, and the gradient points the same way."""
+    from casstereo_core.data import heldout_set
+    sample = heldout_set(1, 128, 256, 192)[0]
+    left, right = (torch.from_numpy(v).permute(2, 0, 1)[None].float() / 255 for v in (sample.left, sample.right))
+    gt = torch.from_numpy(sample.disparity)[None, None]
+    est = StereoEstimator.from_pretrained()
+    model, preset = est.model.train(), est.preset
+    results = {}
+    for bf16 in (False, True):
+        model.zero_grad()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            out = model(left, right, all_heads=True)
+        loss, _ = cascade_loss(out, gt, preset.loss_weights, preset.max_disparity)
+        loss.backward()
+        grad = torch.cat([p.grad.flatten() for p in model.parameters() if p.grad is not None])
+        results[bf16] = out.disparity.detach(), loss.item(), grad
+    (d32, l32, g32), (d16, l16, g16) = results[False], results[True]
+    assert d16.dtype == torch.float32 and torch.isfinite(d16).all()
+    assert (d16 - d32).abs().mean() < 0.25 and abs(l16 - l32) < 0.05 * l32
+    cosine = float(torch.nn.functional.cosine_similarity(g16, g32, dim=0))
+    assert cosine > 0.85  # 0.70 for light_cas with the stem in bf16 too (see full_precision)
 
 
 def test_loss_ignores_invalid_ground_truth():

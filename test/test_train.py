@@ -91,6 +91,16 @@ def test_init_starts_a_new_run_from_weights_and_keeps_history(tmp_path, capsys):
     assert "differs from the run's 'gwcnet'" in capsys.readouterr().err
 
 
+def test_precision_can_change_on_resume_and_is_recorded(tmp_path):
+    from casstereo_core.weights import read_weights
+    assert _train(tmp_path, "--stop-after", "2") == 0
+    assert _train(tmp_path, "--stop-after", "2", "--resume", "--precision", "bf16") == 0
+    tensors, _, meta = read_weights(tmp_path / "model.safetensors")
+    assert meta["precision"] == "fp32 from step 0, bf16 from step 2"
+    assert all(torch.isfinite(t).all() for t in tensors.values())
+    assert (tmp_path / "log.csv").read_text().splitlines()[-1].startswith("4,")
+
+
 def test_weight_average_is_validated_shipped_and_resumed(tmp_path):
     """With --ema the run ships the average, not the raw weights; resume restores the average
     exactly; --ema 0 ships the raw weights."""
