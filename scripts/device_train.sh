@@ -4,7 +4,8 @@
 # back (16 MiB each at most): the run's model.safetensors and log.csv. Continue on the CPU with
 #   casstereo train --init <returned model.safetensors> --out training/light_cas_gpu ...
 # A warm start needs a long warm-up (on the CPU, 100 steps at 3e-4 lost 5 points of validation
-# bad-2 that 1000 steps did not); the short cosine anneals within the time box.
+# bad-2 that 1000 steps did not); the short cosine anneals within the time box. The forward
+# pass runs under bf16 autocast (tensor cores; weights and optimiser stay fp32).
 # Usage there: MINUTES=8 bash scripts/device_train.sh
 set -euo pipefail
 export PYTHONUNBUFFERED=1 PYTHONPATH="$PWD"
@@ -13,5 +14,5 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 python3 -m casstereo_core.cli train --preset light_cas --device cuda \
   --init casstereo_core/weights/light_cas.safetensors --out "$OUT/run" \
   --batch 16 --crop 384x768 --steps 3000 --warmup 500 --lr 3e-4 --seed 500000000 \
-  --minutes "$minutes" --checkpoint-minutes 2 --workers 14 --val-pairs 16
+  --minutes "$minutes" --checkpoint-minutes 2 --workers 14 --val-pairs 16 --precision bf16
 rm -f "$OUT/run/checkpoint.pt"   # too large to come back; the weights and log do
