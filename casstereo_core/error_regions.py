@@ -4,7 +4,8 @@ The valid ground-truth pixels of a synthetic pair (which knows its occlusions) f
 region each, tested in this order:
 
 - out of view: the match lies left of the right image (``x - d < 0``);
-- occluded: hidden in the right view by a nearer surface (the scene's z-buffers);
+- occluded: hidden in the right view by a nearer surface (the scene's z-buffers; for a real
+  pair, ``occlusion_from_disparity`` of its left ground truth);
 - near a depth edge: within 3 px of a ground-truth step of more than 1 px;
 - flat: the left image's 9x9 standard deviation is under 4 grey levels, so matching
   cannot place the pixel and its disparity has to come from context;
@@ -13,6 +14,7 @@ region each, tested in this order:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -46,6 +48,24 @@ def region_masks(left: np.ndarray, disparity: np.ndarray, occlusion: np.ndarray)
     return dict(zip(REGIONS, (out, occluded, edge, flat, rest & ~near_edge & ~flat)))
 
 
+def occlusion_from_disparity(disparity: np.ndarray, tolerance: float = 1.0) -> np.ndarray:
+    """Left pixels hidden in the right view, from the left ground truth alone: each valid
+    pixel lands on right column round(x - d); it is occluded where another pixel of its row
+    lands there with a disparity more than ``tolerance`` larger (nearer).
+    disparity: H x W, NaN or <= 0 where unknown. Returns H x W bool."""
+    valid = np.isfinite(disparity) & (disparity > 0)
+    h, w = disparity.shape
+    truth = np.where(valid, disparity, 0.0)
+    target = np.rint(np.arange(w)[None, :] - truth).astype(np.int64)
+    lands = valid & (target >= 0)
+    rows = np.broadcast_to(np.arange(h)[:, None], (h, w))
+    nearest = np.full((h, w), -np.inf)
+    np.maximum.at(nearest, (rows[lands], target[lands]), truth[lands])
+    hidden = np.zeros((h, w), bool)
+    hidden[lands] = nearest[rows[lands], target[lands]] > truth[lands] + tolerance
+    return hidden
+
+
 @dataclass
 class RegionErrors:
     """Pixel and bad-2 counts per region over several pairs."""
@@ -67,3 +87,37 @@ class RegionErrors:
         rows = [(name, 100.0 * self.pixels[name] / pixels, 100.0 * self.bad[name] / max(self.pixels[name], 1),
                  100.0 * self.bad[name] / bad) for name in REGIONS]
         return rows + [("all", 100.0, 100.0 * sum(self.bad.values()) / pixels, 100.0)]
+
+
+@dataclass(frozen=True)
+class AnalysedPair:
+    """A pair with what the region split needs: HxWx3 uint8 views, HxW ground truth (NaN
+    unknown), HxW bool occlusion, the disparity bound to run the methods with."""
+
+    left: np.ndarray
+    right: np.ndarray
+    disparity: np.ndarray
+    occlusion: np.ndarray
+    max_disparity: float
+
+
+def analysis_sources(synthetic: int, folders: list[Path]) -> list[tuple[str, list[AnalysedPair]]]:
+    """(title, pairs) for the held-out synthetic set (``synthetic`` pairs, if any) and each
+    Middlebury-2014 / KITTI-2015 folder (occlusions from the left ground truth, unloadable
+    pairs counted in the title)."""
+    from .data import heldout_set
+    from .evaluate import SYNTHETIC_HEIGHT, SYNTHETIC_MAX_DISPARITY, SYNTHETIC_WIDTH
+    from .realdata import SkippedPair, iter_pairs
+    sources = []
+    if synthetic:
+        pairs = heldout_set(synthetic, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, SYNTHETIC_MAX_DISPARITY)
+        sources.append((f"held-out synthetic, {synthetic} pairs {SYNTHETIC_WIDTH}x{SYNTHETIC_HEIGHT}",
+                        [AnalysedPair(p.left, p.right, p.disparity, p.occlusion, SYNTHETIC_MAX_DISPARITY)
+                         for p in pairs]))
+    for folder in folders:
+        loaded = list(iter_pairs(folder))
+        records = [r for r in loaded if not isinstance(r, SkippedPair)]
+        sources.append((f"{folder}, {len(records)} pairs ({len(loaded) - len(records)} skipped)",
+                        [AnalysedPair(r.left, r.right, r.disparity, occlusion_from_disparity(r.disparity),
+                                      r.max_disparity or SYNTHETIC_MAX_DISPARITY) for r in records]))
+    return sources

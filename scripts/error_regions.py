@@ -1,20 +1,20 @@
 """Bad-2 by region (out of view, occluded, near a depth edge, flat, textured), network and SGBM.
 
-    python scripts/error_regions.py [WEIGHTS] [--pairs 40]
+    python scripts/error_regions.py [WEIGHTS] [--pairs 40] [--data DIR ...]
 
-On the held-out synthetic set (512x256), dense: SGBM's holes are filled from the background
-side, as `casstereo eval` scores it. Tells which kind of pixel the remaining errors are on
-(see casstereo_core/error_regions.py for the regions).
+On the held-out synthetic set (512x256) and on each Middlebury-2014 / KITTI-2015 folder
+given (occlusions from the left ground truth there), dense: SGBM's holes are filled from the
+background side, as `casstereo eval` scores it. Tells which kind of pixel the remaining
+errors are on (see casstereo_core/error_regions.py for the regions).
 """
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from casstereo_core import StereoEstimator
-from casstereo_core.data import heldout_set
-from casstereo_core.error_regions import RegionErrors
-from casstereo_core.evaluate import SYNTHETIC_HEIGHT, SYNTHETIC_MAX_DISPARITY, SYNTHETIC_WIDTH
+from casstereo_core.error_regions import RegionErrors, analysis_sources
 from casstereo_core.metrics import fill_holes_background
 from casstereo_core.progress import progress
 from casstereo_core.sgbm import SGBM
@@ -23,22 +23,25 @@ from casstereo_core.sgbm import SGBM
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("weights", nargs="?", help="weights file (default: the shipped default)")
-    parser.add_argument("--pairs", type=int, default=40)
+    parser.add_argument("--pairs", type=int, default=40, help="held-out synthetic pairs (0: none)")
+    parser.add_argument("--data", type=Path, nargs="*", default=[],
+                        help="Middlebury-2014 or KITTI-2015 folders, one table each")
     args = parser.parse_args()
     estimator = StereoEstimator.from_pretrained(weights=args.weights)
     sgbm = SGBM()
-    ours, theirs = RegionErrors(), RegionErrors()
-    pairs = heldout_set(args.pairs, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, SYNTHETIC_MAX_DISPARITY)
-    for s in progress(pairs, desc="regions", unit="pair"):
-        ours.add(estimator.predict(s.left, s.right).disparity, s.left, s.disparity, s.occlusion)
-        filled = fill_holes_background(sgbm.predict(s.left, s.right, SYNTHETIC_MAX_DISPARITY).disparity)
-        theirs.add(filled, s.left, s.disparity, s.occlusion)
-    print(f"held-out synthetic, {args.pairs} pairs {SYNTHETIC_WIDTH}x{SYNTHETIC_HEIGHT}, "
-          f"{args.weights or 'shipped weights'}; dense\n")
-    print("| region | % of pixels | bad-2 % | % of all bad | SGBM bad-2 % | SGBM % of all bad |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: |")
-    for (name, share, bad, part), (_, _, sgbm_bad, sgbm_part) in zip(ours.rows(), theirs.rows()):
-        print(f"| {name} | {share:.1f} | {bad:.1f} | {part:.1f} | {sgbm_bad:.1f} | {sgbm_part:.1f} |")
+    for title, pairs in analysis_sources(args.pairs, args.data):
+        ours, theirs = RegionErrors(), RegionErrors()
+        for p in progress(pairs, desc="regions", unit="pair"):
+            prediction = estimator.predict(p.left, p.right, max_disparity=p.max_disparity).disparity
+            ours.add(prediction, p.left, p.disparity, p.occlusion)
+            filled = fill_holes_background(sgbm.predict(p.left, p.right, p.max_disparity).disparity)
+            theirs.add(filled, p.left, p.disparity, p.occlusion)
+        print(f"{title}, {args.weights or 'shipped weights'}; dense\n")
+        print("| region | % of pixels | bad-2 % | % of all bad | SGBM bad-2 % | SGBM % of all bad |")
+        print("| --- | ---: | ---: | ---: | ---: | ---: |")
+        for (name, share, bad, part), (_, _, sgbm_bad, sgbm_part) in zip(ours.rows(), theirs.rows()):
+            print(f"| {name} | {share:.1f} | {bad:.1f} | {part:.1f} | {sgbm_bad:.1f} | {sgbm_part:.1f} |")
+        print()
     return 0
 
 

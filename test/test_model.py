@@ -161,18 +161,42 @@ def test_window_coverage_counts_each_stage():
     assert masked.valid == int(((gt > 0) & (gt < 192.0) & half).sum()) > 0
 
 
-def test_error_regions_script_tables_network_and_sgbm():
+def test_error_regions_script_tables_network_and_sgbm(tmp_path):
     import subprocess
     import sys
     from pathlib import Path
 
+    from test_evaluate import textured_pair, write_middlebury_scene
+    write_middlebury_scene(tmp_path / "mb" / "Alpha", textured_pair("Alpha", 64, 128, 12, 1), ndisp=40)
     script = Path(__file__).resolve().parent.parent / "scripts" / "error_regions.py"
-    done = subprocess.run([sys.executable, str(script), "--pairs", "1"], capture_output=True, text=True,
-                          timeout=300)
+    done = subprocess.run([sys.executable, str(script), "--pairs", "1", "--data", str(tmp_path / "mb")],
+                          capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    rows = [line.split("|")[1:-1] for line in done.stdout.splitlines() if line.startswith("| ")][1:]
-    assert [r[0].strip() for r in rows[1:]] == ["out of view", "occluded", "near a depth edge", "flat",
+    assert "held-out synthetic, 1 pairs" in done.stdout and "mb, 1 pairs (0 skipped)" in done.stdout
+    tables = [t for t in done.stdout.split("\n\n") if t.startswith("| region")]
+    assert len(tables) == 2
+    for table in tables:
+        rows = [line.split("|")[1:-1] for line in table.splitlines()][2:]
+        assert [r[0].strip() for r in rows] == ["out of view", "occluded", "near a depth edge", "flat",
                                                "textured", "all"]
-    shares = [float(r[1]) for r in rows[1:-1]]
-    assert sum(shares) == pytest.approx(100.0, abs=0.3)
-    assert 0.0 < float(rows[-1][2]) < 100.0 and 0.0 < float(rows[-1][4]) < 100.0
+        shares = [float(r[1]) for r in rows[:-1]]
+        assert sum(shares) == pytest.approx(100.0, abs=0.3)
+        assert 0.0 <= float(rows[-1][2]) < 100.0 and 0.0 <= float(rows[-1][4]) < 100.0
+
+
+def test_occlusion_from_disparity_finds_what_the_z_buffers_hide():
+    from casstereo_core.data import heldout_set
+    from casstereo_core.error_regions import occlusion_from_disparity
+    row = np.full((1, 16), 4.0)
+    row[0, 10:14] = 8.0  # a nearer bar: its right-view columns 2-5 cover background columns 6-9
+    row[0, 15] = np.nan
+    assert np.flatnonzero(occlusion_from_disparity(row)).tolist() == [6, 7, 8, 9]
+    recalls, precisions = [], []
+    for s in heldout_set(3, 256, 512, 192):
+        found = occlusion_from_disparity(s.disparity)
+        columns = np.arange(s.disparity.shape[1])[None]
+        in_view = np.isfinite(s.disparity) & (columns - np.nan_to_num(s.disparity) >= 0)
+        hidden = s.occlusion & in_view
+        recalls.append((found & hidden).sum() / max(hidden.sum(), 1))
+        precisions.append((found & hidden).sum() / max(found.sum(), 1))
+    assert min(recalls) > 0.75 and min(precisions) > 0.9
