@@ -6,7 +6,8 @@ region each, tested in this order:
 - out of view: the match lies left of the right image (``x - d < 0``);
 - occluded: hidden in the right view by a nearer surface (the scene's z-buffers; for a real
   pair, ``occlusion_from_disparity`` of its left ground truth);
-- near a depth edge: within 3 px of a ground-truth step of more than 1 px;
+- near a depth edge: within 3 px of a ground-truth step of more than 1 px between two pixels
+  with ground truth;
 - flat: the left image's 9x9 standard deviation is under 4 grey levels, so matching
   cannot place the pixel and its disparity has to come from context;
 - textured: the rest, where matching alone can work.
@@ -34,9 +35,9 @@ def region_masks(left: np.ndarray, disparity: np.ndarray, occlusion: np.ndarray)
     columns = np.arange(truth.shape[1], dtype=np.float32)[None, :]
     out = valid & (columns - truth < 0)
     occluded = valid & occlusion & ~out
-    step = np.zeros(truth.shape, bool)
-    step[:, :-1] |= np.abs(np.diff(truth, axis=1)) > EDGE_STEP
-    step[:-1, :] |= np.abs(np.diff(truth, axis=0)) > EDGE_STEP
+    step = np.zeros(truth.shape, bool)  # between two known pixels: holes in real ground truth are no edges
+    step[:, :-1] |= (np.abs(np.diff(truth, axis=1)) > EDGE_STEP) & valid[:, :-1] & valid[:, 1:]
+    step[:-1, :] |= (np.abs(np.diff(truth, axis=0)) > EDGE_STEP) & valid[:-1, :] & valid[1:, :]
     size = 2 * EDGE_RADIUS + 1
     near_edge = cv2.dilate(step.astype(np.uint8), np.ones((size, size), np.uint8)).astype(bool)
     grey = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY).astype(np.float32)

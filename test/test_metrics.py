@@ -137,3 +137,16 @@ def test_error_regions_partition_the_valid_pixels_and_attribute_errors():
     assert rows["occluded"][1:] == (100.0, 100.0)
     assert rows["all"][1] == pytest.approx(rows["occluded"][0])
     assert sum(share for name, (share, _, _) in rows.items() if name != "all") == pytest.approx(100.0)
+
+
+def test_holes_in_the_ground_truth_are_no_depth_edges():
+    from casstereo_core.error_regions import region_masks
+
+    left = np.random.default_rng(0).integers(0, 256, (40, 60, 3), dtype=np.uint8)
+    truth = np.full((40, 60), 20.0, np.float32)
+    truth[10:15, 30:35] = np.nan  # unknown, as real ground truth has
+    no_occlusion = np.zeros((40, 60), bool)
+    assert not region_masks(left, truth, no_occlusion)["near a depth edge"].any()
+    truth[25:, :] = 24.0  # a real step of 4 px
+    edge = region_masks(left, truth, no_occlusion)["near a depth edge"]
+    assert edge[21:28, 30:].all() and not edge[:21].any() and not edge[28:].any()  # left of 24: out of view
