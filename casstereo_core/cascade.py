@@ -12,7 +12,7 @@ from .fused_correlation import shifted_correlation, window_taps, windowed_correl
 from .hypotheses import (local_spread, residual_hypotheses, uniform_hypotheses, uniform_volume_planes,
                          volume_hypotheses)
 from .presets import Preset, StageSpec
-from .regression import confidence, soft_argmin
+from .regression import confidence, single_modal_soft_argmin, soft_argmin
 from .regularization import CostAggregation2D, CostRegularization
 from .timing import Timer, untimed
 from .upsampling import ConvexUpsampler
@@ -151,7 +151,10 @@ class CascadeStage(nn.Module):
                                     align_corners=False).squeeze(1) for s in scores]
         beyond = hypotheses > max_disparity
         scores = [s.masked_fill(beyond, float("-inf")) for s in scores]
-        results = [soft_argmin(s, hypotheses) for s in scores]
+        if spec.single_modal_radius and not self.training:
+            results = [single_modal_soft_argmin(s, hypotheses, spec.single_modal_radius) for s in scores]
+        else:
+            results = [soft_argmin(s, hypotheses) for s in scores]
         fulls = [self.upsampler(disp, left[0]) for disp, _ in results]
         disparity, probability = results[-1]
         return StageOutput(disparity, fulls[-1], probability, hypotheses, fulls[:-1])

@@ -153,9 +153,9 @@ class StereoEstimator:
         if preset is not None and spec.name != preset:
             raise WeightsError(f"{path} holds preset {spec.name!r}, not the requested {preset!r}")
         bundled = load_preset(spec.name) if spec.name in presets() else None
-        if bundled is not None and bundled != spec:
+        if bundled is not None and not bundled.same_network(spec):
             raise WeightsError(f"{path}: its preset {spec.name!r} differs from the bundled preset of that name")
-        model = build_model(spec)
+        model = build_model(bundled or spec)  # a bundled preset's inference settings are the package's
         load_into(model, tensors, str(path))
         return cls(model, device, trained=True, precision=precision, metadata=metadata, source=str(path),
                    backend=backend, compile=compile)

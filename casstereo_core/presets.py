@@ -35,6 +35,11 @@ class StageSpec:
     correlation: "dot" (GwcNet's mean of products per group) or "cosine" (the same of
       per-group L2-normalised features: informative from the first step, so training
       leaves the predict-the-mean plateau sooner).
+    single_modal_radius: at inference, the stage's disparity is the soft-argmin over the
+      hypotheses within this many planes of the most probable one (single-modal weighting,
+      Chen et al. 2019), so that where the distribution has two modes (a depth edge) the next
+      window sits on one surface instead of between them; 0: over all planes. An inference
+      setting: training regresses over all planes whatever it is.
     """
 
     stride: int
@@ -49,6 +54,7 @@ class StageSpec:
     spread: bool = False
     aggregation: str = "3d"
     correlation: str = "dot"
+    single_modal_radius: int = 0
 
     @property
     def upsample_planes(self) -> int:
@@ -83,6 +89,14 @@ class Preset:
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
+
+    def same_network(self, other: Preset) -> bool:
+        """Equal but for inference settings (``single_modal_radius``): the same weights
+        train and load either way."""
+        def trained(p: Preset) -> Preset:
+            return dataclasses.replace(p, stages=tuple(dataclasses.replace(s, single_modal_radius=0)
+                                                       for s in p.stages))
+        return trained(self) == trained(other)
 
 
 _STAGE_TYPES: dict[str, type] = {f.name: f.type for f in dataclasses.fields(StageSpec)}
@@ -125,7 +139,7 @@ def _parse_stage(source: str, k: int, raw: Any) -> StageSpec:
     for key in ("stride", "planes", "volume_planes", "channels", "regularization_channels"):
         if getattr(stage, key) <= 0:
             raise PresetError(f"{where}.{key}: must be positive, got {getattr(stage, key)}")
-    for key in ("groups", "concat", "hourglasses"):
+    for key in ("groups", "concat", "hourglasses", "single_modal_radius"):
         if getattr(stage, key) < 0:
             raise PresetError(f"{where}.{key}: must be >= 0, got {getattr(stage, key)}")
     if stage.interval <= 0:

@@ -16,6 +16,19 @@ def soft_argmin(scores: torch.Tensor, hypotheses: torch.Tensor) -> tuple[torch.T
     return disparity, probability
 
 
+def single_modal_soft_argmin(scores: torch.Tensor, hypotheses: torch.Tensor,
+                             radius: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``soft_argmin`` restricted to the planes within ``radius`` of each pixel's most probable
+    one (renormalised there), so a two-mode distribution gives one mode's disparity, not a
+    value between them. Same shapes as ``soft_argmin``; the probability returned is the full one."""
+    probability = torch.softmax(scores.float(), dim=1)
+    planes = torch.arange(scores.shape[1], device=scores.device).view(1, -1, 1, 1)
+    near = (planes - probability.argmax(dim=1, keepdim=True)).abs() <= radius
+    kept = probability * near.to(probability.dtype)
+    disparity = (kept * hypotheses).sum(dim=1, keepdim=True) / kept.sum(dim=1, keepdim=True)
+    return disparity, probability
+
+
 def confidence(probability: torch.Tensor, hypotheses: torch.Tensor, disparity: torch.Tensor,
                radius: float) -> torch.Tensor:
     """Probability mass of the hypotheses within ``radius`` of the estimate, in [0, 1].

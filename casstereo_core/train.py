@@ -163,7 +163,7 @@ def init_from(model: CascadeStereo, path: Path, preset: Preset) -> list[dict]:
     """Load weights into a new run's model; returns the training history they carry
     (earlier runs first, that file's own run last)."""
     tensors, saved, metadata = read_weights(path)
-    if saved != preset:
+    if not saved.same_network(preset):
         raise CheckpointError(f"--init {path} holds preset {saved.name!r} that differs from the run's {preset.name!r}")
     load_into(model, tensors, str(path))
     run: dict = {"weights": str(path), "hardware": metadata.get("hardware", "unknown"), "train_minutes": 0.0}
@@ -242,7 +242,7 @@ def run(args: argparse.Namespace) -> int:
         history = init_from(model, args.init, preset)
     if args.resume:
         state = load_checkpoint(ckpt_path, recipe)
-        if preset_from_json(state["preset"], str(ckpt_path)) != preset:
+        if not preset_from_json(state["preset"], str(ckpt_path)).same_network(preset):
             raise CheckpointError(f"cannot resume: {ckpt_path} was trained with a different {preset.name} preset")
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])

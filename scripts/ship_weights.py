@@ -18,6 +18,7 @@ from casstereo_core.evaluate import (NETWORK_NAME, SGBM_NAME, default_sources, e
                                      sources_markdown, sources_summary)
 from casstereo_core.imageio import write_bytes_atomic
 from casstereo_core.sgbm import SGBM
+from casstereo_core.presets import load_preset, presets
 from casstereo_core.weights import read_weights, save_weights, shipped_weights
 
 METRICS = ("epe", "bad1", "bad2", "bad3", "d1", "density", "time_ms")
@@ -56,6 +57,8 @@ def main(argv: list[str] | None = None) -> int:
     provenance["evaluation"] = {"dense": True, "command": "python scripts/ship_weights.py " + " ".join(
         itertools.chain([str(args.run), "--synthetic", str(args.synthetic)],
                         *(["--data", str(d)] for d in args.data))), "results": results}
+    if preset.name in presets():  # the package's inference settings, as from_pretrained runs it
+        preset = load_preset(preset.name)
     target = shipped_weights(preset.name)
     save_weights(target, tensors, preset, provenance)
     print(f"shipped {target}")

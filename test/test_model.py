@@ -83,6 +83,30 @@ def test_bf16_autocast_training_step_follows_fp32():
     assert cosine > 0.85  # 0.70 for light_cas with the stem in bf16 too (see full_precision)
 
 
+def test_single_modal_regression_applies_at_inference_only():
+    import dataclasses
+
+    from casstereo_core.data import heldout_set
+    sample = heldout_set(1, 128, 256, 192)[0]
+    left, right = (torch.from_numpy(v).permute(2, 0, 1)[None].float() / 255 for v in (sample.left, sample.right))
+    shipped = StereoEstimator.from_pretrained().model
+    preset = shipped.preset
+    plain = build_model(dataclasses.replace(preset, stages=tuple(dataclasses.replace(s, single_modal_radius=0)
+                                                                 for s in preset.stages)))
+    plain.load_state_dict(shipped.state_dict())
+    with torch.no_grad():
+        for model in (shipped, plain):
+            model.eval()
+        modal, mean = shipped(left, right), plain(left, right)
+        changed = (modal.stages[0].disparity - mean.stages[0].disparity).abs() > 1e-3
+        assert 0 < changed.float().mean() < 0.5  # where stage 1 is two-moded, not everywhere
+        for model in (shipped, plain):
+            model.train()
+        trained, trained_plain = shipped(left, right), plain(left, right)
+        assert all(torch.equal(a.disparity, b.disparity) for a, b in zip(trained.stages, trained_plain.stages))
+    shipped.eval()
+
+
 def test_loss_ignores_invalid_ground_truth():
     preset = load_preset("light_cas")
     torch.manual_seed(0)

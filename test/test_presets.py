@@ -45,6 +45,7 @@ def test_unknown_preset_lists_choices():
     (lambda p: p["stages"][0].update(correlation="l1"), r"stages\[0\]\.correlation: expected one of dot, cosine"),
     (lambda p: p["stages"][0].update(groups=0, concat=4, correlation="cosine"), r"cosine needs group-wise"),
     (lambda p: p["stages"][0].update(aggregation="1d"), r"stages\[0\]\.aggregation: expected one of 3d, 2d"),
+    (lambda p: p["stages"][0].update(single_modal_radius=-1), r"stages\[0\]\.single_modal_radius: must be >= 0"),
 ])
 def test_validation_names_the_key(edit, message):
     raw = copy.deepcopy(BASE)
@@ -52,3 +53,15 @@ def test_validation_names_the_key(edit, message):
     with pytest.raises(PresetError, match=message):
         parse_preset(raw, "x.yaml")
     parse_preset(copy.deepcopy(BASE))
+
+
+def test_single_modal_radius_is_an_inference_setting():
+    import dataclasses
+    light = load_preset("light_cas")
+    assert [s.single_modal_radius for s in light.stages] == [4, 4, 0]
+    plain = dataclasses.replace(light, stages=tuple(dataclasses.replace(s, single_modal_radius=0)
+                                                    for s in light.stages))
+    assert plain != light and plain.same_network(light)
+    other = dataclasses.replace(light, stages=(dataclasses.replace(light.stages[0], planes=24, interval=8),
+                                               *light.stages[1:]))
+    assert not other.same_network(light)

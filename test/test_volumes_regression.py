@@ -2,7 +2,7 @@
 import pytest
 import torch
 
-from casstereo_core.regression import confidence, soft_argmin
+from casstereo_core.regression import confidence, single_modal_soft_argmin, soft_argmin
 from casstereo_core.upsampling import ConvexUpsampler
 from casstereo_core.volumes import concatenation, groupwise_correlation
 
@@ -39,6 +39,19 @@ def test_soft_argmin_and_confidence():
     flat_conf = confidence(flat_prob, hyp, flat_disp, 1.0)
     assert torch.allclose(flat_disp, torch.full((1, 1, 2, 2), 4.5))
     assert 0 <= flat_conf.min() and flat_conf.max() < 0.5
+
+
+def test_single_modal_soft_argmin_takes_the_dominant_mode():
+    hyp = torch.arange(10.0).view(1, 10, 1, 1)
+    probability = torch.full((1, 10, 1, 1), 1e-9)
+    probability[:, 2], probability[:, 3], probability[:, 8] = 0.4, 0.2, 0.4  # a depth edge: two surfaces
+    scores = probability.log()
+    mean, full = soft_argmin(scores, hyp)
+    assert mean.item() == pytest.approx(0.4 * 2 + 0.2 * 3 + 0.4 * 8, abs=1e-4)  # between the surfaces
+    mode, prob = single_modal_soft_argmin(scores, hyp, 1)
+    assert mode.item() == pytest.approx((0.4 * 2 + 0.2 * 3) / 0.6, abs=1e-4) and torch.allclose(prob, full)
+    wide, _ = single_modal_soft_argmin(scores, hyp, 9)
+    assert torch.allclose(wide, mean)
 
 
 def test_convex_upsampling_is_a_convex_combination():

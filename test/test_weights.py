@@ -62,3 +62,21 @@ def test_shape_and_name_mismatches(model):
         load_into(model, missing, "w")
     with pytest.raises(WeightsError, match="unexpected tensor 'extra'"):
         load_into(model, dict(state, extra=torch.zeros(1)), "w")
+
+
+def test_weights_of_a_bundled_preset_run_with_the_packages_inference_settings(tmp_path):
+    import dataclasses
+
+    from casstereo_core import StereoEstimator
+    light = load_preset("light_cas")
+    plain = dataclasses.replace(light, stages=tuple(dataclasses.replace(s, single_modal_radius=0)
+                                                    for s in light.stages))
+    path = tmp_path / "older.safetensors"  # as saved before the inference setting existed
+    save_weights(path, build_model(plain).state_dict(), plain, {})
+    est = StereoEstimator.from_pretrained(weights=path)
+    assert [s.spec.single_modal_radius for s in est.model.stages] == [4, 4, 0]
+    other = dataclasses.replace(light, stages=(dataclasses.replace(light.stages[0], planes=24, interval=8),
+                                               *light.stages[1:]))
+    save_weights(path, build_model(other).state_dict(), other, {})
+    with pytest.raises(WeightsError, match="differs from the bundled preset"):
+        StereoEstimator.from_pretrained(weights=path)
