@@ -20,6 +20,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .data import heldout_set
+from .evaluate import SYNTHETIC_HEIGHT, SYNTHETIC_MAX_DISPARITY, SYNTHETIC_WIDTH
+from .realdata import SkippedPair, iter_pairs
+
 REGIONS = ("out of view", "occluded", "near a depth edge", "flat", "textured")
 FLAT_STD = 4.0
 EDGE_STEP = 1.0
@@ -106,9 +110,6 @@ def analysis_sources(synthetic: int, folders: list[Path]) -> list[tuple[str, lis
     """(title, pairs) for the held-out synthetic set (``synthetic`` pairs, if any) and each
     Middlebury-2014 / KITTI-2015 folder (occlusions from the left ground truth, unloadable
     pairs counted in the title)."""
-    from .data import heldout_set
-    from .evaluate import SYNTHETIC_HEIGHT, SYNTHETIC_MAX_DISPARITY, SYNTHETIC_WIDTH
-    from .realdata import SkippedPair, iter_pairs
     sources = []
     if synthetic:
         pairs = heldout_set(synthetic, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, SYNTHETIC_MAX_DISPARITY)

@@ -14,7 +14,7 @@ from .backends import PRECISIONS, make_backend
 from .cascade import CascadeStereo, build_model
 from .presets import Preset, load_preset, presets
 from .timing import SectionTimer
-from .weights import DEFAULT_PRESET, WeightsError, load_into, read_weights, shipped_weights
+from .weights import DEFAULT_PRESET, WeightsError, load_into, read_weights, runnable_preset, shipped_weights
 
 _SCALES = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0,
            np.dtype(np.float32): 1.0, np.dtype(np.float64): 1.0}
@@ -152,10 +152,7 @@ class StereoEstimator:
         tensors, spec, metadata = read_weights(path)
         if preset is not None and spec.name != preset:
             raise WeightsError(f"{path} holds preset {spec.name!r}, not the requested {preset!r}")
-        bundled = load_preset(spec.name) if spec.name in presets() else None
-        if bundled is not None and not bundled.same_network(spec):
-            raise WeightsError(f"{path}: its preset {spec.name!r} differs from the bundled preset of that name")
-        model = build_model(bundled or spec)  # a bundled preset's inference settings are the package's
+        model = build_model(runnable_preset(spec, path))
         load_into(model, tensors, str(path))
         return cls(model, device, trained=True, precision=precision, metadata=metadata, source=str(path),
                    backend=backend, compile=compile)

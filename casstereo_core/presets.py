@@ -90,13 +90,15 @@ class Preset:
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
 
+    def over_all_planes(self) -> Preset:
+        """This preset without its inference settings: every stage regresses over all planes."""
+        return dataclasses.replace(self, stages=tuple(dataclasses.replace(s, single_modal_radius=0)
+                                                      for s in self.stages))
+
     def same_network(self, other: Preset) -> bool:
         """Equal but for inference settings (``single_modal_radius``): the same weights
         train and load either way."""
-        def trained(p: Preset) -> Preset:
-            return dataclasses.replace(p, stages=tuple(dataclasses.replace(s, single_modal_radius=0)
-                                                       for s in p.stages))
-        return trained(self) == trained(other)
+        return self.over_all_planes() == other.over_all_planes()
 
 
 _STAGE_TYPES: dict[str, type] = {f.name: f.type for f in dataclasses.fields(StageSpec)}

@@ -11,7 +11,7 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
-from .presets import Preset, PresetError, preset_from_json
+from .presets import Preset, PresetError, load_preset, preset_from_json, presets
 
 FORMAT = "casstereo-weights-1"
 DEFAULT_PRESET = "light_cas"
@@ -69,6 +69,18 @@ def read_weights(path: str | Path) -> tuple[dict[str, torch.Tensor], Preset, dic
     except PresetError as exc:
         raise WeightsError(str(exc)) from None
     return tensors, preset, metadata
+
+
+def runnable_preset(spec: Preset, path: str | Path) -> Preset:
+    """The preset to run weights of preset ``spec`` (read from ``path``) with: the bundled
+    preset of that name, whose inference settings are the package's (it must be the same
+    network), or ``spec`` itself for a preset the package does not bundle."""
+    if spec.name not in presets():
+        return spec
+    bundled = load_preset(spec.name)
+    if not bundled.same_network(spec):
+        raise WeightsError(f"{path}: its preset {spec.name!r} differs from the bundled preset of that name")
+    return bundled
 
 
 def load_into(model: torch.nn.Module, tensors: dict[str, torch.Tensor], source: str) -> None:

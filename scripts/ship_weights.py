@@ -18,8 +18,7 @@ from casstereo_core.evaluate import (NETWORK_NAME, SGBM_NAME, default_sources, e
                                      sources_markdown, sources_summary)
 from casstereo_core.imageio import write_bytes_atomic
 from casstereo_core.sgbm import SGBM
-from casstereo_core.presets import load_preset, presets
-from casstereo_core.weights import read_weights, save_weights, shipped_weights
+from casstereo_core.weights import read_weights, runnable_preset, save_weights, shipped_weights
 
 METRICS = ("epe", "bad1", "bad2", "bad3", "d1", "density", "time_ms")
 
@@ -48,6 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     weights = args.run / "model.safetensors"
     try:
         tensors, preset, metadata = read_weights(weights)
+        preset = runnable_preset(preset, weights)  # the package's inference settings, as shipped
         args.out.mkdir(parents=True, exist_ok=True)
         results = evaluate(weights, args.synthetic, args.data, args.out)
     except (ValueError, OSError) as exc:
@@ -57,8 +57,6 @@ def main(argv: list[str] | None = None) -> int:
     provenance["evaluation"] = {"dense": True, "command": "python scripts/ship_weights.py " + " ".join(
         itertools.chain([str(args.run), "--synthetic", str(args.synthetic)],
                         *(["--data", str(d)] for d in args.data))), "results": results}
-    if preset.name in presets():  # the package's inference settings, as from_pretrained runs it
-        preset = load_preset(preset.name)
     target = shipped_weights(preset.name)
     save_weights(target, tensors, preset, provenance)
     print(f"shipped {target}")

@@ -84,15 +84,12 @@ def test_bf16_autocast_training_step_follows_fp32():
 
 
 def test_single_modal_regression_applies_at_inference_only():
-    import dataclasses
-
     from casstereo_core.data import heldout_set
     sample = heldout_set(1, 128, 256, 192)[0]
     left, right = (torch.from_numpy(v).permute(2, 0, 1)[None].float() / 255 for v in (sample.left, sample.right))
     shipped = StereoEstimator.from_pretrained().model
     preset = shipped.preset
-    plain = build_model(dataclasses.replace(preset, stages=tuple(dataclasses.replace(s, single_modal_radius=0)
-                                                                 for s in preset.stages)))
+    plain = build_model(preset.over_all_planes())
     plain.load_state_dict(shipped.state_dict())
     with torch.no_grad():
         for model in (shipped, plain):
@@ -224,3 +221,20 @@ def test_occlusion_from_disparity_finds_what_the_z_buffers_hide():
         recalls.append((found & hidden).sum() / max(hidden.sum(), 1))
         precisions.append((found & hidden).sum() / max(found.sum(), 1))
     assert min(recalls) > 0.75 and min(precisions) > 0.9
+
+
+def test_single_modal_radius_script_scores_each_variant_and_marks_the_presets():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "scripts" / "single_modal_radius.py"
+    done = subprocess.run([sys.executable, str(script), "--pairs", "1", "--radii", "0,0,0", "4,4,0"],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    rows = [line.split("|")[1:-1] for line in done.stdout.splitlines() if line.startswith("| ")][2:]
+    assert [r[0].strip() for r in rows] == ["0,0,0", "4,4,0 (preset)"]
+    assert all(0.0 < float(r[2]) < 100.0 for r in rows) and rows[0][1:] != rows[1][1:]
+    bad = subprocess.run([sys.executable, str(script), "--radii", "4,4"], capture_output=True, text=True,
+                         timeout=300)
+    assert bad.returncode == 2 and bad.stderr.strip() == "error: each --radii entry needs 3 radii >= 0"

@@ -59,8 +59,7 @@ def test_single_modal_radius_is_an_inference_setting():
     import dataclasses
     light = load_preset("light_cas")
     assert [s.single_modal_radius for s in light.stages] == [4, 4, 0]
-    plain = dataclasses.replace(light, stages=tuple(dataclasses.replace(s, single_modal_radius=0)
-                                                    for s in light.stages))
+    plain = light.over_all_planes()
     assert plain != light and plain.same_network(light)
     other = dataclasses.replace(light, stages=(dataclasses.replace(light.stages[0], planes=24, interval=8),
                                                *light.stages[1:]))

@@ -69,8 +69,7 @@ def test_weights_of_a_bundled_preset_run_with_the_packages_inference_settings(tm
 
     from casstereo_core import StereoEstimator
     light = load_preset("light_cas")
-    plain = dataclasses.replace(light, stages=tuple(dataclasses.replace(s, single_modal_radius=0)
-                                                    for s in light.stages))
+    plain = light.over_all_planes()
     path = tmp_path / "older.safetensors"  # as saved before the inference setting existed
     save_weights(path, build_model(plain).state_dict(), plain, {})
     est = StereoEstimator.from_pretrained(weights=path)

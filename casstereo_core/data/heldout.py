@@ -7,23 +7,26 @@ import numpy as np
 from .camera import camera_effects
 from .scenes import SceneConfig, StereoSample, render_scene
 
-# Training uses seeds 0 .. ~1e8; held-out seeds start far above that.
+# Training uses seeds 0 .. ~1e8; held-out seeds start far above that, and the pairs that
+# inference settings are chosen on (never the held-out ones) between the two.
 HELDOUT_SEED_BASE = 2_000_000_000
+TUNING_SEED_BASE = 1_500_000_000
 _CAMERA_STREAM = 2
 
 
-def heldout_seeds(count: int = 40) -> list[int]:
-    """The seeds of the first ``count`` held-out samples."""
+def heldout_seeds(count: int = 40, base: int = HELDOUT_SEED_BASE) -> list[int]:
+    """The seeds of the first ``count`` held-out samples (from ``base``)."""
     if count < 0:
         raise ValueError(f"count must be non-negative, got {count}")
-    return [HELDOUT_SEED_BASE + i for i in range(count)]
+    return [base + i for i in range(count)]
 
 
 def heldout_set(count: int = 40, height: int = 256, width: int = 512,
-                max_disparity: float = 192.0) -> list[StereoSample]:
-    """Deterministic held-out pairs with realistic camera effects (no training-only augmentation)."""
+                max_disparity: float = 192.0, base: int = HELDOUT_SEED_BASE) -> list[StereoSample]:
+    """Deterministic held-out pairs with realistic camera effects (no training-only augmentation);
+    ``base=TUNING_SEED_BASE`` gives pairs of the same kind to choose inference settings on."""
     samples = []
-    for seed in heldout_seeds(count):
+    for seed in heldout_seeds(count, base):
         sample = render_scene(seed, height, width, max_disparity, SceneConfig())
         sample.left, sample.right = camera_effects(sample.left, sample.right,
                                                    np.random.default_rng([seed, _CAMERA_STREAM]))
