@@ -49,11 +49,22 @@ def gather_columns(right: torch.Tensor, column: torch.Tensor) -> torch.Tensor:
     mode on row centres: exact for integer columns, and in OpenVINO a vector kernel where a
     gather of broadcast indices is a reference one).
     right: B x C x H x W; column: B x 1 x H x W integer-valued, in [0, W - 1]. Returns B x C x H x W."""
-    b, c, h, w = right.shape
-    gx = column[:, 0] * (2.0 / max(w - 1, 1)) - 1.0
-    rows = torch.arange(h, device=right.device, dtype=column.dtype) * (2.0 / max(h - 1, 1)) - 1.0
-    grid = torch.stack([gx, rows.view(1, h, 1).expand(b, h, w)], dim=-1)
-    return F.grid_sample(right, grid, mode="nearest", padding_mode="zeros", align_corners=True)
+    return F.grid_sample(right, row_grid(column[:, 0], right.shape[-1]), mode="nearest", padding_mode="zeros",
+                         align_corners=True)
+
+
+def row_grid(columns: torch.Tensor, width: int) -> torch.Tensor:
+    """GridSample grid (align_corners) of these right-view columns on each pixel's own row.
+    columns: B x H x N in pixels (N columns per row). Returns B x H x N x 2.
+
+    The grid is ``x * (1, 0) + (0, y)``, elementwise, where stacking x and y would be a
+    concatenation, which OpenVINO runs on a reference kernel."""
+    h = columns.shape[1]
+    rows = torch.arange(h, device=columns.device, dtype=columns.dtype) * (2.0 / max(h - 1, 1)) - 1.0
+    unit_x = torch.tensor([1.0, 0.0], device=columns.device, dtype=columns.dtype)
+    y = torch.stack([torch.zeros_like(rows), rows], dim=-1).view(1, h, 1, 2)
+    gx = columns * (2.0 / max(width - 1, 1)) - 1.0
+    return gx.unsqueeze(-1) * unit_x + y
 
 
 def _grid_sampled(right: torch.Tensor, source: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -62,10 +73,8 @@ def _grid_sampled(right: torch.Tensor, source: torch.Tensor, valid: torch.Tensor
     source, valid: B x D x H x W."""
     b, c, h, w = right.shape
     d = source.shape[1]
-    gx = source * (2.0 / max(w - 1, 1)) - 1.0
-    rows = torch.arange(h, device=right.device, dtype=source.dtype) * (2.0 / max(h - 1, 1)) - 1.0
-    gy = rows.view(1, 1, h, 1).expand(b, d, h, w)
-    grid = torch.stack([gx, gy], dim=-1).reshape(b, d * h, w, 2)
+    grid = row_grid(source.permute(0, 2, 1, 3).reshape(b, h, d * w), w)
     warped = F.grid_sample(right, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
+    warped = warped.view(b, c, h, d, w).permute(0, 1, 3, 2, 4)
     valid = valid.unsqueeze(1)
-    return warped.view(b, c, d, h, w) * valid.to(warped.dtype), valid
+    return warped * valid.to(warped.dtype), valid

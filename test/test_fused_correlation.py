@@ -1,15 +1,19 @@
 """Fused warping + correlation equals warping every plane, then correlating."""
+import io
 import math
 
+import numpy as np
+import onnxruntime
 import pytest
 import torch
 
 from casstereo_core.cascade import CascadeStage
+from casstereo_core.export import OPSET
 from casstereo_core.fused_correlation import (gathered_interpolation, shifted_correlation, tent_interpolation,
                                               window_taps, windowed_correlation)
 from casstereo_core.hypotheses import residual_hypotheses, volume_hypotheses
 from casstereo_core.presets import load_preset
-from casstereo_core.volumes import groupwise_correlation, normalize_groups
+from casstereo_core.volumes import group_sum, groupwise_correlation, normalize_groups
 from casstereo_core.warping import gather_columns, warp_right
 
 
@@ -67,6 +71,30 @@ def test_exported_forms_equal_the_gathers():
     position = torch.rand(2, 6, 5, 37, generator=g, dtype=torch.float64) * 4
     position[0, 0, 0, :3] = torch.tensor([0.0, 2.0, 4.0])  # on the taps, the last included
     _same_value_and_gradient(tent_interpolation(taps, position), gathered_interpolation(taps, position), taps)
+
+
+class _VolumeParts(torch.nn.Module):
+    """Cosine normalisation, a warped group-wise correlation and a group sum: the pieces whose
+    exported forms (grouped 1x1 convolutions, a row grid without concatenation) differ."""
+
+    def forward(self, left, right, planes):
+        left, right = normalize_groups(left, 4), normalize_groups(right, 4)
+        return groupwise_correlation(left, warp_right(right, planes)[0], 4), group_sum(left * right, 2)
+
+
+def test_exported_group_reductions_and_warping_match_eager():
+    g = torch.Generator().manual_seed(7)
+    left, right = torch.randn(2, 1, 8, 5, 37, generator=g)
+    planes = torch.rand(1, 3, 5, 37, generator=g) * 20
+    buffer = io.BytesIO()
+    torch.onnx.export(_VolumeParts(), (left, right, planes), buffer, dynamo=False, opset_version=OPSET,
+                      input_names=["left", "right", "planes"])
+    graph = onnxruntime.InferenceSession(buffer.getvalue(), providers=["CPUExecutionProvider"])
+    got = graph.run(None, {"left": left.numpy(), "right": right.numpy(), "planes": planes.numpy()})
+    want = _VolumeParts()(left, right, planes)
+    assert got[0].shape == (1, 4, 3, 5, 37) and got[1].shape == (1, 2, 5, 37)
+    for a, b in zip(got, want):
+        np.testing.assert_allclose(a, b.numpy(), atol=1e-5)
 
 
 def test_window_taps_cover_windows_whose_ends_fall_on_integers():
