@@ -28,6 +28,18 @@ class Conv3d(nn.Conv3d):
                                         self.dilation, self.groups)
 
 
+def channels_last_3d(volume: torch.Tensor) -> torch.Tensor:
+    """The volume with channels innermost (an exported graph has no layouts: unchanged).
+
+    3D convolutions, batch norms and trilinear resizing follow their input's layout. On the
+    CPU a bf16 training step's 3D regularisation (forward and backward) took less than half
+    the time of the default layout, whose trilinear resize and its backward alone took longer
+    than all the convolutions; fp32 inference got a little faster too."""
+    if torch.onnx.is_in_onnx_export():
+        return volume
+    return volume.contiguous(memory_format=torch.channels_last_3d)
+
+
 def conv3d_bn(cin: int, cout: int, stride: int = 1, relu: bool = True) -> nn.Sequential:
     """3x3x3 convolution, batch norm and optionally ReLU."""
     layers: list[nn.Module] = [Conv3d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm3d(cout)]
@@ -73,7 +85,8 @@ def scored_heads(x: torch.Tensor, hourglasses: nn.ModuleList, heads: nn.ModuleLi
 
 
 def _resize(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-    return F.interpolate(x, size=like.shape[-3:], mode="trilinear", align_corners=False)
+    return F.interpolate(channels_last_3d(x), size=like.shape[-3:], mode="trilinear",
+                         align_corners=False)
 
 
 class CostRegularization(nn.Module):
@@ -94,7 +107,7 @@ class CostRegularization(nn.Module):
 
     def forward(self, volume: torch.Tensor, all_heads: bool = False) -> list[torch.Tensor]:
         """volume: B x Cin x D x H x W. Returns scores B x D x H x W, last head last."""
-        x = self.entry(volume)
+        x = self.entry(channels_last_3d(volume))
         x = F.relu(self.residual(x) + x, inplace=True)
         return [score.squeeze(1) for score in scored_heads(x, self.hourglasses, self.heads, all_heads)]
 

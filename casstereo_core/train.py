@@ -116,7 +116,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def channels_last_2d(model: CascadeStereo) -> CascadeStereo:
     """2D convolution weights in channels-last layout (a training step ~8 % faster on the
-    CPU with channels-last inputs); 3D ones have no such layout. Values are unchanged."""
+    CPU with channels-last inputs; the 3D regularisation makes its volumes channels-last
+    itself, ``regularization.channels_last_3d``). Values are unchanged."""
     for module in model.modules():
         if isinstance(module, torch.nn.Conv2d):
             module.to(memory_format=torch.channels_last)
