@@ -46,11 +46,13 @@ def groupwise_correlation(left: torch.Tensor, warped: torch.Tensor, groups: int)
 def normalize_groups(features: torch.Tensor, groups: int) -> torch.Tensor:
     """L2-normalise each channel group, so group-wise correlation becomes cosine similarity.
     B x C x H x W -> B x C x H x W."""
-    b, c, h, w = features.shape
+    c = features.shape[1]
     # F.normalize reduces over a strided middle dimension, which PyTorch's CPU kernel does
     # ~50x slower than this sum of squares (40 ms against 0.8 ms for 16 x 240 x 320).
     norm = group_sum(features.square(), groups).sqrt().clamp_min(NORM_EPS)
-    return (features.view(b, groups, c // groups, h, w) / norm.unsqueeze(2)).view(b, c, h, w)
+    # Dividing by the norm repeated to C channels keeps a channels-last input's layout; a
+    # 5-D view of it broadcast over the group took ~30 % longer, forward and backward.
+    return features / norm.repeat_interleave(c // groups, dim=1)
 
 
 def concatenation(left: torch.Tensor, warped: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
