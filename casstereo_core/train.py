@@ -109,7 +109,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="bf16: the network's forward pass under bf16 autocast, weights, loss and "
                              "optimiser in fp32 (CPUs with AMX or AVX-512 BF16, CUDA from Ampere)")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
-    parser.add_argument("--workers", type=int, default=1, help="data loader processes")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="data loader processes (default: 1, or 0 when training on a CPU whose "
+                             "cores the torch threads already take: rendering in the training process "
+                             "between steps was faster there than a process competing for the cores)")
     parser.add_argument("--checkpoint-minutes", type=float, default=5.0)
     parser.add_argument("--val-pairs", type=int, default=8, help="held-out pairs scored at each checkpoint")
 
@@ -132,6 +135,15 @@ def _crop(text: str) -> tuple[int, int]:
     if h % 32 or w % 32 or h <= 0 or w <= 0:
         raise ValueError(f"--crop {text}: both sides must be positive multiples of 32")
     return h, w
+
+
+def data_workers(requested: int | None, device: torch.device) -> int:
+    """Data loader processes: as requested, else 1, or 0 on a CPU without a core to spare
+    beyond torch's threads (a worker there slows every parallel step it interrupts)."""
+    if requested is not None:
+        return requested
+    spare = device.type != "cpu" or (os.cpu_count() or 1) > torch.get_num_threads()
+    return 1 if spare else 0
 
 
 def _single_threaded_worker(worker_id: int) -> None:
@@ -223,6 +235,7 @@ def run(args: argparse.Namespace) -> int:
             torch.cuda.set_device(device)
     if args.threads:
         torch.set_num_threads(args.threads)
+    workers = data_workers(args.workers, device)
     height, width = _crop(args.crop)
     preset: Preset = load_preset(args.preset)
     out = Path(args.out or f"runs/{preset.name}")
@@ -267,9 +280,9 @@ def run(args: argparse.Namespace) -> int:
     remaining = max(0, args.steps - step)
     loader = DataLoader(dataset, batch_size=args.batch,
                         sampler=SeedRange(step * recipe.batch, remaining, args.batch, rank, world),
-                        num_workers=args.workers, worker_init_fn=_single_threaded_worker,
-                        multiprocessing_context="spawn" if args.workers else None,
-                        prefetch_factor=4 if args.workers else None)
+                        num_workers=workers, worker_init_fn=_single_threaded_worker,
+                        multiprocessing_context="spawn" if workers else None,
+                        prefetch_factor=4 if workers else None)
     val_pairs = heldout_set(args.val_pairs, *VAL_SIZE, preset.max_disparity) if rank == 0 else []
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "log.csv"

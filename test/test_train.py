@@ -148,3 +148,18 @@ def test_weight_average_of_trained_weights_skips_the_warm_up():
     restored = WeightEMA(model, 0.99)
     restored.load_state_dict(trained.state_dict())
     assert restored.warm_up is False and restored.updates == 1
+
+
+def test_data_workers_default_to_the_training_process_on_a_cpu_without_spare_cores():
+    from casstereo_core.train import data_workers
+    threads = torch.get_num_threads()
+    cpu, cuda = torch.device("cpu"), torch.device("cuda")
+    try:
+        torch.set_num_threads(os.cpu_count())
+        assert data_workers(None, cpu) == 0 and data_workers(None, cuda) == 1
+        assert data_workers(3, cpu) == 3
+        if os.cpu_count() > 1:
+            torch.set_num_threads(os.cpu_count() - 1)
+            assert data_workers(None, cpu) == 1
+    finally:
+        torch.set_num_threads(threads)
