@@ -12,6 +12,7 @@ import torch
 from safetensors.torch import load_file
 
 from casstereo_core.cli import main
+from casstereo_core.train import data_workers
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ["--crop", "64x128", "--batch", "1", "--val-pairs", "1", "--workers", "0", "--warmup", "2"]
@@ -151,7 +152,6 @@ def test_weight_average_of_trained_weights_skips_the_warm_up():
 
 
 def test_data_workers_default_to_the_training_process_on_a_cpu_without_spare_cores():
-    from casstereo_core.train import data_workers
     threads = torch.get_num_threads()
     cpu, cuda = torch.device("cpu"), torch.device("cuda")
     try:
