@@ -1,4 +1,8 @@
 """Every preset builds, runs forward at an odd size, and trains end to end."""
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -183,10 +187,6 @@ def test_window_coverage_counts_each_stage():
 
 
 def test_error_regions_script_tables_network_and_sgbm(tmp_path):
-    import subprocess
-    import sys
-    from pathlib import Path
-
     from test_evaluate import textured_pair, write_middlebury_scene
     write_middlebury_scene(tmp_path / "mb" / "Alpha", textured_pair("Alpha", 64, 128, 12, 1), ndisp=40)
     script = Path(__file__).resolve().parent.parent / "scripts" / "error_regions.py"
@@ -224,10 +224,6 @@ def test_occlusion_from_disparity_finds_what_the_z_buffers_hide():
 
 
 def test_single_modal_radius_script_scores_each_variant_and_marks_the_presets():
-    import subprocess
-    import sys
-    from pathlib import Path
-
     script = Path(__file__).resolve().parent.parent / "scripts" / "single_modal_radius.py"
     done = subprocess.run([sys.executable, str(script), "--pairs", "1", "--radii", "0,0,0", "4,4,0"],
                           capture_output=True, text=True, timeout=300)
