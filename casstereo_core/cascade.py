@@ -25,8 +25,9 @@ class StageOutput:
     """One stage's result. Disparities in full-resolution pixels.
 
     disparity: B x 1 x h x w at the stage's resolution; full: B x 1 x H x W;
-    probability, hypotheses: B x D x h x w; aux_full: full-resolution disparities of the
-    extra training heads (empty at inference).
+    probability, hypotheses, scores: B x D x h x w (scores: the last head's, -inf on planes
+    beyond the range; the distribution loss takes its log-softmax); aux_full:
+    full-resolution disparities of the extra training heads (empty at inference).
     """
 
     disparity: torch.Tensor
@@ -34,6 +35,7 @@ class StageOutput:
     probability: torch.Tensor
     hypotheses: torch.Tensor
     aux_full: list[torch.Tensor]
+    scores: torch.Tensor
 
 
 @dataclass
@@ -157,7 +159,7 @@ class CascadeStage(nn.Module):
             results = [soft_argmin(s, hypotheses) for s in scores]
         fulls = [self.upsampler(disp, left[0]) for disp, _ in results]
         disparity, probability = results[-1]
-        return StageOutput(disparity, fulls[-1], probability, hypotheses, fulls[:-1])
+        return StageOutput(disparity, fulls[-1], probability, hypotheses, fulls[:-1], scores[-1])
 
 
 class CascadeStereo(nn.Module):

@@ -1,4 +1,7 @@
-"""Multi-stage loss: sum_k lambda_k L_k, L_k smooth-L1 on the stage's full-resolution disparity."""
+"""Multi-stage loss: sum_k lambda_k L_k, L_k smooth-L1 on the stage's full-resolution
+disparity, plus optionally a distribution term on each stage's hypotheses (cross-entropy of
+the plane probabilities against the disparity histogram of the ground truth each stage
+pixel covers)."""
 from __future__ import annotations
 
 import torch
@@ -19,9 +22,53 @@ def head_weights(count: int) -> list[float]:
     return [0.5 + 0.5 * i / (count - 1) for i in range(count)]
 
 
+@torch.no_grad()
+def block_histogram(gt: torch.Tensor, hypotheses: torch.Tensor, max_disparity: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each stage pixel's target distribution over its own hypotheses.
+
+    The valid ground truth of the stride x stride block of full-resolution pixels a stage
+    pixel covers, each value shared between the two planes around it (linear weights, so
+    the histogram's mean is the values' mean); values beyond the window by a plane spacing
+    or more count nowhere. At a depth edge the target has both surfaces' modes.
+
+    gt: B x 1 x H x W (NaN = invalid); hypotheses: B x D x h x w, ascending, evenly spaced
+    per pixel, H = stride * h. Returns (target B x D x h x w summing to 1 where any value
+    lands, weight B x 1 x h x w: the share of the block's pixels that landed, in [0, 1]).
+    """
+    stride = gt.shape[-1] // hypotheses.shape[-1]
+    b, d, h, w = hypotheses.shape
+    samples = F.pixel_unshuffle(gt, stride)
+    spacing = (hypotheses[:, 1:2] - hypotheses[:, :1]).clamp(min=1e-6)
+    position = (samples - hypotheses[:, :1]) / spacing  # in planes; NaN where invalid
+    lands = valid_mask(samples, max_disparity) & (position > -1) & (position < d)
+    position = torch.where(lands, position, torch.zeros_like(position))
+    below = position.floor()
+    upper = position - below
+    # bins -1 .. d hold the shares that fall off either end; index 0 is bin -1
+    index = below.long() + 1
+    target = samples.new_zeros(b, d + 2, h, w)
+    target.scatter_add_(1, index, torch.where(lands, 1.0 - upper, torch.zeros_like(upper)))
+    target.scatter_add_(1, index + 1, torch.where(lands, upper, torch.zeros_like(upper)))
+    target = target[:, 1:d + 1]
+    mass = target.sum(dim=1, keepdim=True)
+    return target / mass.clamp(min=1e-6), mass / (stride * stride)
+
+
+def distribution_loss(scores: torch.Tensor, hypotheses: torch.Tensor, gt: torch.Tensor,
+                      max_disparity: float) -> torch.Tensor:
+    """Cross-entropy of softmax(scores) against ``block_histogram``, each pixel weighted by
+    its landed share. scores, hypotheses: B x D x h x w; gt: B x 1 x H x W. Returns a scalar."""
+    target, weight = block_histogram(gt, hypotheses.float(), max_disparity)
+    log_probability = torch.log_softmax(scores.float(), dim=1).masked_fill(target <= 0, 0.0)
+    cross_entropy = -(target * log_probability).sum(dim=1, keepdim=True)
+    return (weight * cross_entropy).sum() / weight.sum().clamp(min=1e-6)
+
+
 def cascade_loss(output: CascadeOutput, gt: torch.Tensor, stage_weights: tuple[float, ...],
-                 max_disparity: float) -> tuple[torch.Tensor, list[float]]:
-    """gt: B x 1 x H x W (NaN = invalid). Returns (total loss, per-stage loss values)."""
+                 max_disparity: float, distribution_weight: float = 0.0) -> tuple[torch.Tensor, list[float]]:
+    """gt: B x 1 x H x W (NaN = invalid). Each stage's loss is its heads' smooth-L1 plus
+    ``distribution_weight`` times its last head's ``distribution_loss``. Returns (total
+    loss, per-stage loss values)."""
     mask = valid_mask(gt, max_disparity)
     target = torch.where(mask, gt, torch.zeros_like(gt))
     count = mask.sum().clamp(min=1)
@@ -33,6 +80,9 @@ def cascade_loss(output: CascadeOutput, gt: torch.Tensor, stage_weights: tuple[f
         for hw, pred in zip(head_weights(len(heads)), heads):
             err = F.smooth_l1_loss(pred, target, reduction="none")
             stage_loss = stage_loss + hw * (err * mask).sum() / count
+        if distribution_weight:
+            stage_loss = stage_loss + distribution_weight * distribution_loss(
+                stage.scores, stage.hypotheses, gt, max_disparity)
         per_stage.append(float(stage_loss.detach()))
         total = total + weight * stage_loss
     return total, per_stage

@@ -15,7 +15,7 @@ import os
 import platform
 import signal
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +56,7 @@ class Recipe:
     base_seed: int
     augment: bool
     scenes: str
+    distribution_weight: float = 0.0
 
     def schedule(self, step: int) -> float:
         """LR factor: linear warm-up, then cosine decay to 5 % at total_steps."""
@@ -104,6 +105,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "a first curriculum phase)")
     parser.add_argument("--scenes", default="full", choices=["simple", "full"],
                         help="scene generator level (simple: a first curriculum phase)")
+    parser.add_argument("--distribution-loss", type=float, default=0.0,
+                        help="weight of each stage's cross-entropy against the ground truth's "
+                             "disparity histogram over its hypotheses (0: smooth-L1 only)")
     parser.add_argument("--device", default="auto")
     parser.add_argument("--precision", default="fp32", choices=["fp32", "bf16"],
                         help="bf16: the network's forward pass under bf16 autocast, weights, loss and "
@@ -165,8 +169,9 @@ def load_checkpoint(path: Path, recipe: Recipe) -> dict:
     if not isinstance(state, dict) or "recipe" not in state:
         raise CheckpointError(f"cannot resume: {path} is not a casstereo checkpoint")
     saved = state["recipe"]
-    for key, value in vars(recipe).items():
-        if saved.get(key) != value:
+    defaults = {f.name: f.default for f in fields(Recipe)}
+    for key, value in vars(recipe).items():  # a key newer than the checkpoint holds its default
+        if saved.get(key, defaults[key]) != value:
             raise CheckpointError(f"cannot resume: {path} has {key}={saved.get(key)!r}, "
                                   f"this run asks for {value!r}")
     return state
@@ -195,6 +200,13 @@ def hardware(device: torch.device) -> str:
     if device.type == "cuda":
         return torch.cuda.get_device_name(device)
     return f"{platform.processor() or platform.machine()} CPU, {torch.get_num_threads()} threads"
+
+
+def loss_text(preset: Preset, recipe: Recipe) -> str:
+    text = "smooth-L1, stage weights " + str(list(preset.loss_weights))
+    if recipe.distribution_weight:
+        text += f", plus {recipe.distribution_weight:g} x each stage's histogram cross-entropy"
+    return text
 
 
 def precision_text(precisions: list[list]) -> str:
@@ -240,7 +252,8 @@ def run(args: argparse.Namespace) -> int:
     preset: Preset = load_preset(args.preset)
     out = Path(args.out or f"runs/{preset.name}")
     recipe = Recipe(preset.name, args.batch * world, height, width, args.lr, args.weight_decay,
-                    args.steps, args.warmup, args.clip, args.seed, args.augment, args.scenes)
+                    args.steps, args.warmup, args.clip, args.seed, args.augment, args.scenes,
+                    args.distribution_loss)
     ckpt_path = out / CHECKPOINT
     if not args.resume and ckpt_path.exists():
         raise CheckpointError(f"{ckpt_path} exists: pass --resume to continue it, or choose another --out")
@@ -310,7 +323,7 @@ def run(args: argparse.Namespace) -> int:
                "lr": f"{scheduler.get_last_lr()[0]:.3e}", "loss": f"{avg['loss']:.4f}",
                "epe": f"{avg['epe']:.3f}", "bad2": f"{avg['bad2']:.2f}", "val_epe": "", "val_bad2": ""}
         provenance = {"recipe": {**vars(recipe), "optimizer": "AdamW", "schedule": "warm-up + cosine",
-                                 "loss": "smooth-L1, stage weights " + str(list(preset.loss_weights)),
+                                 "loss": loss_text(preset, recipe),
                                  "data": f"casstereo_core.data procedural scenes ({args.scenes})"},
                       "steps": step, "samples": step * recipe.batch, "train_minutes": round(minutes, 1),
                       "hardware": hardware(device), "precision": precision_text(precisions),
@@ -347,7 +360,8 @@ def run(args: argparse.Namespace) -> int:
             gt = batch["disparity"].to(device).unsqueeze(1)
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.precision == "bf16"):
                 output = net(left, right, all_heads=True)
-            loss, _ = cascade_loss(output, gt, preset.loss_weights, preset.max_disparity)
+            loss, _ = cascade_loss(output, gt, preset.loss_weights, preset.max_disparity,
+                                   recipe.distribution_weight)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), args.clip)

@@ -10,7 +10,7 @@ import torch
 import casstereo_core
 from casstereo_core import StereoEstimator
 from casstereo_core.cascade import build_model
-from casstereo_core.loss import cascade_loss
+from casstereo_core.loss import block_histogram, cascade_loss, distribution_loss
 from casstereo_core.presets import load_preset
 
 
@@ -116,11 +116,44 @@ def test_loss_ignores_invalid_ground_truth():
     out = model(left, left, all_heads=True)
     gt = torch.full((1, 1, 64, 64), float("nan"))
     gt[..., :32, :] = 2.0
-    loss_half, _ = cascade_loss(out, gt, preset.loss_weights, preset.max_disparity)
     gt2 = gt.clone()
     gt2[..., 32:, :] = 500.0
-    loss_out_of_range, _ = cascade_loss(out, gt2, preset.loss_weights, preset.max_disparity)
-    assert torch.isfinite(loss_half) and torch.equal(loss_half, loss_out_of_range)
+    for weight in (0.0, 0.5):
+        loss_half, _ = cascade_loss(out, gt, preset.loss_weights, preset.max_disparity, weight)
+        loss_out_of_range, _ = cascade_loss(out, gt2, preset.loss_weights, preset.max_disparity, weight)
+        assert torch.isfinite(loss_half) and torch.equal(loss_half, loss_out_of_range)
+    with_distribution, _ = cascade_loss(out, gt, preset.loss_weights, preset.max_disparity, 0.5)
+    assert with_distribution > cascade_loss(out, gt, preset.loss_weights, preset.max_disparity)[0]
+
+
+def test_block_histogram_holds_each_blocks_ground_truth():
+    """A 2x2 block of 10, 10, 20, 20 over planes 0, 4, 8, ...: 10 splits between planes 8 and
+    12, 20 sits on plane 20; invalid pixels and values out of the window do not land."""
+    gt = torch.tensor([[10.0, 10.0, 13.0, float("nan")], [20.0, 20.0, 90.0, 14.0]]).view(1, 1, 2, 4)
+    hypotheses = (torch.arange(12.0) * 4).view(1, 12, 1, 1).expand(1, 12, 1, 2)
+    target, weight = block_histogram(gt, hypotheses, 64.0)
+    assert torch.allclose(target[0, :, 0, 0], torch.tensor([0, 0, .25, .25, 0, .5, 0, 0, 0, 0, 0, 0]))
+    assert torch.allclose(weight.flatten(), torch.tensor([1.0, 0.5]))  # NaN invalid, 90 beyond 64
+    assert torch.allclose((target * hypotheses).sum(1).flatten(), torch.tensor([15.0, 13.5]))
+    window = 30.0 + torch.arange(4.0).view(1, 4, 1, 1).expand(1, 4, 1, 2)  # planes 30..33
+    assert torch.equal(block_histogram(gt, window, 64.0)[1], torch.zeros(1, 1, 1, 2))
+
+
+def test_distribution_loss_is_minimised_by_the_target():
+    """Scores trained on the cross-entropy alone reach the block histogram's distribution."""
+    torch.manual_seed(0)
+    gt = torch.rand(2, 1, 8, 16) * 40 + 2
+    hypotheses = (torch.arange(12.0) * 4).view(1, 12, 1, 1).expand(2, 12, 2, 4)
+    target, _ = block_histogram(gt, hypotheses, 64.0)
+    scores = torch.zeros(2, 12, 2, 4, requires_grad=True)
+    optimizer = torch.optim.Adam([scores], lr=0.1)
+    for _ in range(300):
+        optimizer.zero_grad()
+        distribution_loss(scores, hypotheses, gt, 64.0).backward()
+        optimizer.step()
+    entropy = -torch.special.xlogy(target, target).sum(1).mean()  # every block lands whole here
+    assert abs(float(distribution_loss(scores, hypotheses, gt, 64.0).detach()) - float(entropy)) < 0.01
+    assert (torch.softmax(scores.detach(), 1) - target).abs().max() < 0.03
 
 
 def test_four_stages_work():
