@@ -129,9 +129,11 @@ class CascadeStage(nn.Module):
 
     def forward(self, left: tuple[torch.Tensor, torch.Tensor | None],
                 right: tuple[torch.Tensor, torch.Tensor | None], hypotheses: torch.Tensor | None,
-                max_disparity: float | torch.Tensor, all_heads: bool = False) -> StageOutput:
+                max_disparity: float | torch.Tensor, all_heads: bool = False,
+                single_modal: bool = True) -> StageOutput:
         """hypotheses: B x D x h x w in full-resolution pixels, or None for the uniform planes
-        0, I, ..., (D-1)I (a first stage); planes beyond ``max_disparity`` get no probability."""
+        0, I, ..., (D-1)I (a first stage); planes beyond ``max_disparity`` get no probability.
+        single_modal: regress with the spec's ``single_modal_radius`` (else over all planes)."""
         spec = self.spec
         uniform = None
         if hypotheses is None:
@@ -153,7 +155,7 @@ class CascadeStage(nn.Module):
                                     align_corners=False).squeeze(1) for s in scores]
         beyond = hypotheses > max_disparity
         scores = [s.masked_fill(beyond, float("-inf")) for s in scores]
-        if spec.single_modal_radius and not self.training:
+        if spec.single_modal_radius and single_modal:
             results = [single_modal_soft_argmin(s, hypotheses, spec.single_modal_radius) for s in scores]
         else:
             results = [soft_argmin(s, hypotheses) for s in scores]
@@ -184,9 +186,12 @@ class CascadeStereo(nn.Module):
         return value
 
     def forward(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float | torch.Tensor | None = None,
-                timer: Timer = untimed, all_heads: bool = False) -> CascadeOutput:
+                timer: Timer = untimed, all_heads: bool = False,
+                single_modal_training: bool = False) -> CascadeOutput:
         """left, right: B x 3 x H x W in [0, 1], H and W multiples of preset.input_multiple;
-        max_disparity: full-resolution pixels (a float, or a 0-d tensor for export)."""
+        max_disparity: full-resolution pixels (a float, or a 0-d tensor for export).
+        The stages' single-modal regression applies at inference, and in training only with
+        ``single_modal_training`` (otherwise training regresses over all planes)."""
         multiple = self.preset.input_multiple
         if left.shape != right.shape or left.dim() != 4 or left.shape[1] != 3:
             raise ValueError(f"expected left and right B x 3 x H x W alike, got "
@@ -209,7 +214,8 @@ class CascadeStereo(nn.Module):
                     center = F.avg_pool2d(outputs[-1].full.detach(), spec.stride)
                     spread = local_spread(center) if spec.spread else None
                     hypotheses = residual_hypotheses(center, spec.planes, spec.interval, max_disparity, spread)
-                outputs.append(stage(lf, rf, hypotheses, max_disparity, all_heads))
+                outputs.append(stage(lf, rf, hypotheses, max_disparity, all_heads,
+                                     single_modal=single_modal_training or not self.training))
         last = outputs[-1]
         radius = max(1.0, self.stages[-1].spec.interval)
         conf = confidence(last.probability, last.hypotheses, last.disparity, radius)

@@ -39,7 +39,8 @@ class StageSpec:
       hypotheses within this many planes of the most probable one (single-modal weighting,
       Chen et al. 2019), so that where the distribution has two modes (a depth edge) the next
       window sits on one surface instead of between them; 0: over all planes. An inference
-      setting: training regresses over all planes whatever it is.
+      setting: training regresses over all planes whatever it is, unless asked to use it
+      (``casstereo train --single-modal``).
     """
 
     stride: int

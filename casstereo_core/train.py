@@ -57,6 +57,7 @@ class Recipe:
     augment: bool
     scenes: str
     distribution_weight: float = 0.0
+    single_modal: bool = False
 
     def schedule(self, step: int) -> float:
         """LR factor: linear warm-up, then cosine decay to 5 % at total_steps."""
@@ -108,6 +109,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--distribution-loss", type=float, default=0.0,
                         help="weight of each stage's cross-entropy against the ground truth's "
                              "disparity histogram over its hypotheses (0: smooth-L1 only)")
+    parser.add_argument("--single-modal", action="store_true",
+                        help="train with the preset's single-modal regression, as inference runs "
+                             "(default: training regresses over all planes)")
     parser.add_argument("--device", default="auto")
     parser.add_argument("--precision", default="fp32", choices=["fp32", "bf16"],
                         help="bf16: the network's forward pass under bf16 autocast, weights, loss and "
@@ -206,6 +210,8 @@ def loss_text(preset: Preset, recipe: Recipe) -> str:
     text = "smooth-L1, stage weights " + str(list(preset.loss_weights))
     if recipe.distribution_weight:
         text += f", plus {recipe.distribution_weight:g} x each stage's histogram cross-entropy"
+    if recipe.single_modal:
+        text += ", single-modal regression as at inference"
     return text
 
 
@@ -253,7 +259,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out or f"runs/{preset.name}")
     recipe = Recipe(preset.name, args.batch * world, height, width, args.lr, args.weight_decay,
                     args.steps, args.warmup, args.clip, args.seed, args.augment, args.scenes,
-                    args.distribution_loss)
+                    args.distribution_loss, args.single_modal)
     ckpt_path = out / CHECKPOINT
     if not args.resume and ckpt_path.exists():
         raise CheckpointError(f"{ckpt_path} exists: pass --resume to continue it, or choose another --out")
@@ -359,7 +365,7 @@ def run(args: argparse.Namespace) -> int:
             left, right = (batch[k].to(device, memory_format=torch.channels_last) for k in ("left", "right"))
             gt = batch["disparity"].to(device).unsqueeze(1)
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.precision == "bf16"):
-                output = net(left, right, all_heads=True)
+                output = net(left, right, all_heads=True, single_modal_training=recipe.single_modal)
             loss, _ = cascade_loss(output, gt, preset.loss_weights, preset.max_disparity,
                                    recipe.distribution_weight)
             optimizer.zero_grad(set_to_none=True)

@@ -12,6 +12,7 @@ from casstereo_core import StereoEstimator
 from casstereo_core.cascade import build_model
 from casstereo_core.loss import block_histogram, cascade_loss, distribution_loss
 from casstereo_core.presets import load_preset
+from casstereo_core.regression import single_modal_soft_argmin, soft_argmin
 
 
 def _pair(h, w, seed=0):
@@ -105,6 +106,16 @@ def test_single_modal_regression_applies_at_inference_only():
             model.train()
         trained, trained_plain = shipped(left, right), plain(left, right)
         assert all(torch.equal(a.disparity, b.disparity) for a, b in zip(trained.stages, trained_plain.stages))
+    # asked for in training (`casstereo train --single-modal`), it regresses each stage as at inference
+    out = shipped(left, right, single_modal_training=True)
+    for stage, spec in zip(out.stages, preset.stages):
+        regress = single_modal_soft_argmin if spec.single_modal_radius else soft_argmin
+        expected = regress(stage.scores, stage.hypotheses, *[spec.single_modal_radius][:bool(spec.single_modal_radius)])
+        assert torch.allclose(stage.disparity, expected[0])
+    assert not torch.equal(out.stages[0].disparity, trained.stages[0].disparity)
+    out.stages[0].full.mean().backward()
+    assert all(p.grad is not None for p in shipped.stages[0].regularization.parameters())
+    shipped.zero_grad(set_to_none=True)
     shipped.eval()
 
 

@@ -50,18 +50,22 @@ def test_refuses_to_overwrite_and_checks_checkpoint(tmp_path, capsys):
     assert "checkpoint.pt is unreadable" in err and err.count("\n") == 1
 
 
-def test_distribution_loss_is_part_of_the_recipe(tmp_path, capsys):
-    """--distribution-loss trains, is recorded, and is checked on resume; a checkpoint from
-    before the option existed resumes as a run without it."""
+def test_loss_options_are_part_of_the_recipe(tmp_path, capsys):
+    """--distribution-loss and --single-modal train, are recorded and are checked on resume;
+    a checkpoint from before the options existed resumes as a run without them."""
     from casstereo_core.weights import read_weights
     assert _train(tmp_path, "--stop-after", "1", "--distribution-loss", "0.3") == 0
     assert "0.3 x each stage's histogram cross-entropy" in read_weights(tmp_path / "model.safetensors")[2]["recipe"]
     assert _train(tmp_path, "--stop-after", "1", "--resume") == 2
     assert "has distribution_weight=0.3, this run asks for 0.0" in capsys.readouterr().err
+    assert _train(tmp_path, "--stop-after", "1", "--resume", "--distribution-loss", "0.3", "--single-modal") == 2
+    assert "has single_modal=False, this run asks for True" in capsys.readouterr().err
+    assert _train(tmp_path / "modal", "--stop-after", "1", "--single-modal") == 0
+    assert "single-modal regression as at inference" in read_weights(tmp_path / "modal" / "model.safetensors")[2]["recipe"]
     assert _train(tmp_path / "old", "--stop-after", "1") == 0
     ckpt = tmp_path / "old" / "checkpoint.pt"
     state = torch.load(ckpt, weights_only=True)
-    del state["recipe"]["distribution_weight"]
+    del state["recipe"]["distribution_weight"], state["recipe"]["single_modal"]
     torch.save(state, ckpt)
     assert _train(tmp_path / "old", "--stop-after", "1", "--resume") == 0
 
