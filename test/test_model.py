@@ -109,9 +109,11 @@ def test_single_modal_regression_applies_at_inference_only():
     # asked for in training (`casstereo train --single-modal`), it regresses each stage as at inference
     out = shipped(left, right, single_modal_training=True)
     for stage, spec in zip(out.stages, preset.stages):
-        regress = single_modal_soft_argmin if spec.single_modal_radius else soft_argmin
-        expected = regress(stage.scores, stage.hypotheses, *[spec.single_modal_radius][:bool(spec.single_modal_radius)])
-        assert torch.allclose(stage.disparity, expected[0])
+        if spec.single_modal_radius:
+            expected, _ = single_modal_soft_argmin(stage.scores, stage.hypotheses, spec.single_modal_radius)
+        else:
+            expected, _ = soft_argmin(stage.scores, stage.hypotheses)
+        assert torch.allclose(stage.disparity, expected)
     assert not torch.equal(out.stages[0].disparity, trained.stages[0].disparity)
     out.stages[0].full.mean().backward()
     assert all(p.grad is not None for p in shipped.stages[0].regularization.parameters())
