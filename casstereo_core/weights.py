@@ -44,8 +44,8 @@ def save_weights(path: str | Path, state: dict[str, torch.Tensor], preset: Prese
         save_file(tensors, tmp, metadata=metadata)
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
+    except BaseException:  # an interrupt may land after the rename: the temp file is gone then
+        Path(tmp).unlink(missing_ok=True)
         raise
 
 

@@ -29,6 +29,24 @@ def test_round_trip_keeps_tensors_and_provenance(model, tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["m.safetensors"]
 
 
+def test_an_interrupt_just_after_the_rename_leaves_the_file_complete(model, tmp_path, monkeypatch):
+    """Ctrl-C landing after the rename (as `casstereo train` saw in CI) is re-raised as the
+    interrupt, not as an error about the temp file that no longer exists."""
+    import casstereo_core.weights as weights
+    real_replace = weights.os.replace
+
+    def replace_then_interrupt(src, dst):
+        real_replace(src, dst)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(weights.os, "replace", replace_then_interrupt)
+    path = tmp_path / "m.safetensors"
+    with pytest.raises(KeyboardInterrupt):
+        save_weights(path, model.state_dict(), model.preset, {})
+    assert read_weights(path)[1] == model.preset
+    assert [p.name for p in tmp_path.iterdir()] == ["m.safetensors"]
+
+
 def test_truncated_file(model, tmp_path):
     path = tmp_path / "m.safetensors"
     save_weights(path, model.state_dict(), model.preset, {})
