@@ -174,10 +174,10 @@ def load_checkpoint(path: Path, recipe: Recipe) -> dict:
         raise CheckpointError(f"cannot resume: {path} is not a casstereo checkpoint")
     saved = state["recipe"]
     defaults = {f.name: f.default for f in fields(Recipe)}
-    for key, value in vars(recipe).items():  # a key newer than the checkpoint holds its default
-        if saved.get(key, defaults[key]) != value:
-            raise CheckpointError(f"cannot resume: {path} has {key}={saved.get(key)!r}, "
-                                  f"this run asks for {value!r}")
+    for key, value in vars(recipe).items():
+        have = saved.get(key, defaults[key])  # a key newer than the checkpoint holds its default
+        if have != value:
+            raise CheckpointError(f"cannot resume: {path} has {key}={have!r}, this run asks for {value!r}")
     return state
 
 
@@ -207,6 +207,7 @@ def hardware(device: torch.device) -> str:
 
 
 def loss_text(preset: Preset, recipe: Recipe) -> str:
+    """The run's loss in words, for the weights' provenance."""
     text = "smooth-L1, stage weights " + str(list(preset.loss_weights))
     if recipe.distribution_weight:
         text += f", plus {recipe.distribution_weight:g} x each stage's histogram cross-entropy"
