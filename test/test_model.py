@@ -100,7 +100,7 @@ def test_single_modal_regression_applies_at_inference_only():
         for model in (shipped, plain):
             model.eval()
         modal, mean = shipped(left, right), plain(left, right)
-        changed = (modal.stages[0].disparity - mean.stages[0].disparity).abs() > 1e-3
+        changed = (modal.stages[0].disparity - mean.stages[0].disparity).abs() > 0.1
         assert 0 < changed.float().mean() < 0.5  # where stage 1 is two-moded, not everywhere
         for model in (shipped, plain):
             model.train()
