@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -47,6 +48,23 @@ def resolve_device(device: str | torch.device) -> torch.device:
     if dev.type not in ("cpu", "cuda"):
         raise ValueError(f"unsupported device {device!r}; use auto, cpu or cuda")
     return dev
+
+
+def bf16_is_native(device: torch.device) -> bool:
+    """Whether bf16 runs in hardware on ``device``: CUDA, or a CPU with AMX or AVX-512 BF16.
+    Elsewhere oneDNN emulates it, far slower than fp32 (a light_cas training step on a
+    2-core AVX2 CPU: about 75 s against 4 s)."""
+    if device.type == "cuda":
+        return True
+    return torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported()
+
+
+def bf16_warning(device: torch.device) -> str | None:
+    """A one-line warning when bf16 would be emulated on ``device``, else None."""
+    if bf16_is_native(device):
+        return None
+    return ("warning: this CPU has neither AMX nor AVX-512 BF16, so bf16 is emulated and many "
+            "times slower than fp32: use fp32 here")
 
 
 def check_pair(left: np.ndarray, right: np.ndarray, min_size: int) -> None:
@@ -108,6 +126,8 @@ class StereoEstimator:
         if precision == "fp16" and self.device.type != "cuda":
             raise ValueError("precision fp16 needs a CUDA device; use fp32 or bf16 on the CPU")
         self.precision = precision
+        if precision == "bf16" and backend == "torch" and (text := bf16_warning(self.device)):
+            warnings.warn(text, stacklevel=2)
         if self.device.type == "cpu":
             keep_freed_memory()
         self.model = model.to(self.device).eval()

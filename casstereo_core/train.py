@@ -14,6 +14,7 @@ import math
 import os
 import platform
 import signal
+import sys
 import time
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -240,7 +241,7 @@ def validate(model: CascadeStereo, pairs: list, device: torch.device) -> tuple[f
 
 def run(args: argparse.Namespace) -> int:
     from .data import SCENE_SETS, ProceduralStereoDataset, heldout_set
-    from .estimator import resolve_device
+    from .estimator import bf16_warning, resolve_device
 
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
@@ -254,6 +255,8 @@ def run(args: argparse.Namespace) -> int:
             torch.cuda.set_device(device)
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.precision == "bf16" and (text := bf16_warning(device)):
+        print(text, file=sys.stderr)
     workers = data_workers(args.workers, device)
     height, width = _crop(args.crop)
     preset: Preset = load_preset(args.preset)

@@ -1,9 +1,12 @@
 """Inference backends and ONNX export: the exported graph (warping included) runs in
 onnxruntime and OpenVINO and matches PyTorch; bad combinations are one-line errors."""
+import warnings
+
 import numpy as np
 import onnx
 import onnxruntime
 import pytest
+import torch
 
 from casstereo_core import StereoEstimator
 from casstereo_core.cli import main
@@ -54,7 +57,13 @@ def test_backend_follows_a_change_of_input_size(backend, pair):
 
 
 def test_torch_bf16_autocast_runs_close_to_fp32(pair, reference):
-    est = StereoEstimator.from_pretrained(precision="bf16")
+    from casstereo_core.estimator import bf16_is_native
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        est = StereoEstimator.from_pretrained(precision="bf16")
+    # where the CPU would emulate bf16, the estimator says so once
+    emulated = [w for w in caught if "bf16 is emulated" in str(w.message)]
+    assert len(emulated) == (0 if bf16_is_native(torch.device("cpu")) else 1)
     out = est.predict(*pair)
     expected = reference[None].disparity
     both = np.isfinite(out.disparity) & np.isfinite(expected)

@@ -112,10 +112,14 @@ def test_init_starts_a_new_run_from_weights_and_keeps_history(tmp_path, capsys):
     assert "differs from the run's 'gwcnet'" in capsys.readouterr().err
 
 
-def test_precision_can_change_on_resume_and_is_recorded(tmp_path):
+def test_precision_can_change_on_resume_and_is_recorded(tmp_path, capsys):
+    from casstereo_core.estimator import bf16_is_native
     from casstereo_core.weights import read_weights
     assert _train(tmp_path, "--stop-after", "2") == 0
+    assert "bf16 is emulated" not in capsys.readouterr().err
     assert _train(tmp_path, "--stop-after", "2", "--resume", "--precision", "bf16") == 0
+    # a CPU without bf16 instructions is named before the (slow) emulated steps
+    assert ("bf16 is emulated" in capsys.readouterr().err) != bf16_is_native(torch.device("cpu"))
     tensors, _, meta = read_weights(tmp_path / "model.safetensors")
     assert meta["precision"] == "fp32 from step 0, bf16 from step 2"
     assert all(torch.isfinite(t).all() for t in tensors.values())
