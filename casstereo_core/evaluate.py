@@ -38,6 +38,7 @@ NUMBER_FORMATS = {"epe": ".3f", "time_ms": ".1f"}
 PANEL_MAX_TILE_WIDTH = 800
 PANEL_ERROR_MAX = 3.0
 SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, SYNTHETIC_MAX_DISPARITY = 256, 512, 192.0  # heldout_set defaults
+MIN_SYNTHETIC_SIDE = 64  # the smallest held-out pair the scene generator is meant for
 NETWORK_NAME, SGBM_NAME = "casstereo", "SGBM"
 DENSE_NOTE = ("Scores are dense: holes in each method's output are filled from the nearest "
               "valid background neighbour along the row before scoring; density is the share "
@@ -241,17 +242,23 @@ def sources_json(reports: dict[str, EvalReport]) -> str:
     return json.dumps(_finite_or_none(document), indent=2) + "\n"
 
 
-def default_sources(synthetic: int, data: Iterable[Path]) -> list[PairSource]:
-    """The held-out synthetic set (if `synthetic` > 0) and each real-pair folder (validated
-    now; its pair names prefixed by the folder's name so sources never clash)."""
+def default_sources(synthetic: int, data: Iterable[Path],
+                    synthetic_size: tuple[int, int] = (SYNTHETIC_WIDTH, SYNTHETIC_HEIGHT)
+                    ) -> list[PairSource]:
+    """The held-out synthetic set (if `synthetic` > 0; `synthetic_size` W x H, the same scenes
+    rendered at that size) and each real-pair folder (validated now; its pair names prefixed
+    by the folder's name so sources never clash)."""
     if synthetic < 0:
         raise ValueError(f"--synthetic must be >= 0, got {synthetic}")
+    width, height = synthetic_size
+    if min(width, height) < MIN_SYNTHETIC_SIDE:
+        raise ValueError(f"--synthetic-size {width}x{height}: both sides must be at least "
+                         f"{MIN_SYNTHETIC_SIDE}")
     sources = []
     if synthetic:
         sources.append(PairSource(
-            f"heldout synthetic ({_pairs(synthetic)}, {SYNTHETIC_WIDTH}x{SYNTHETIC_HEIGHT})",
-            synthetic_pairs(synthetic, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH,
-                            SYNTHETIC_MAX_DISPARITY), synthetic))
+            f"heldout synthetic ({_pairs(synthetic)}, {width}x{height})",
+            synthetic_pairs(synthetic, height, width, SYNTHETIC_MAX_DISPARITY), synthetic))
     for root in data:
         name = Path(root).resolve().name
         sources.append(PairSource(f"real: {name}", _prefixed(name, iter_pairs(root)),
@@ -349,8 +356,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--weights", type=Path, help="network weights (.safetensors)")
     parser.add_argument("--preset", help="network preset name")
     parser.add_argument("--synthetic", type=int, default=0, metavar="N",
-                        help=f"evaluate N held-out synthetic pairs ({SYNTHETIC_WIDTH}x"
-                             f"{SYNTHETIC_HEIGHT}, max disparity {SYNTHETIC_MAX_DISPARITY})")
+                        help=f"evaluate N held-out synthetic pairs (max disparity "
+                             f"{SYNTHETIC_MAX_DISPARITY:g})")
+    parser.add_argument("--synthetic-size", default=f"{SYNTHETIC_WIDTH}x{SYNTHETIC_HEIGHT}",
+                        metavar="WxH", help="size the held-out synthetic pairs are rendered at (the "
+                                            "same seeds; object sizes are fractions of the image, "
+                                            "the disparity range stays)")
     parser.add_argument("--data", type=Path, nargs="+", action="extend", metavar="DIR",
                         help="Middlebury 2014 or KITTI 2015 directory (repeatable)")
     parser.add_argument("--out", type=Path, default=Path("out/eval"),
@@ -390,7 +401,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         if args.scale <= 0:
             raise ValueError(f"--scale must be positive, got {args.scale}")
-        sources = default_sources(args.synthetic, args.data or [])
+        from .bench import parse_size
+
+        sources = default_sources(args.synthetic, args.data or [], parse_size(args.synthetic_size))
         if not sources:
             raise ValueError("nothing to evaluate: give --synthetic N and/or --data DIR")
         methods = _build_methods(args)

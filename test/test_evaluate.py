@@ -187,6 +187,7 @@ def test_arguments() -> None:
     args = parse("--data", "a", "b", "--data", "c", "--no-sgbm", "--scale", "0.5")
     assert [str(p) for p in args.data] == ["a", "b", "c"]
     assert args.no_sgbm and args.scale == 0.5 and args.synthetic == 0 and args.device == "cpu"
+    assert args.synthetic_size == "512x256"
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -194,6 +195,8 @@ def test_arguments() -> None:
     (("--data", "{tmp}"), "neither"),
     ((), "nothing to evaluate"),
     (("--synthetic", "1", "--scale", "0"), "--scale"),
+    (("--synthetic", "1", "--synthetic-size", "48x256"), "--synthetic-size 48x256"),
+    (("--synthetic", "1", "--synthetic-size", "wide"), "'wide'"),
     (("--data", "{mb}", "--weights", "{tmp}/absent.safetensors"), "absent.safetensors"),
 ])
 def test_run_expected_failures(tmp_path: Path, middlebury: Path, capsys: pytest.CaptureFixture,
@@ -274,11 +277,19 @@ def test_progress_passes_items_through() -> None:
 
 
 def test_synthetic_pairs_from_heldout_set() -> None:
-    data = pytest.importorskip("casstereo_core.data")
-    if not hasattr(data, "heldout_set"):
-        pytest.skip("casstereo_core.data.heldout_set is not written yet")
     pairs = list(synthetic_pairs(2, 64, 128, 32))
     assert len(pairs) == 2 and len({p.name for p in pairs}) == 2
     for pair in pairs:
         assert pair.left.shape == (64, 128, 3) and pair.disparity.shape == (64, 128)
         assert pair.max_disparity == 32.0
+
+
+def test_run_renders_the_synthetic_set_at_the_size_asked(tmp_path: Path, weights: Path,
+                                                         capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "out"
+    args = parse("--weights", str(weights), "--synthetic", "1", "--synthetic-size", "160x96",
+                 "--no-sgbm", "--out", str(out))
+    assert run(args) == 0
+    assert "## heldout synthetic (1 pair, 160x96)" in capsys.readouterr().out
+    panel = read_image(next((out / "panels").iterdir()))
+    assert panel.shape == (2 * 96, 2 * 160, 3)
