@@ -5,7 +5,9 @@
 #   casstereo train --init <returned model.safetensors> --out training/light_cas_gpu ...
 # A warm start needs a long warm-up (on the CPU, 100 steps at 3e-4 lost 5 points of validation
 # bad-2 that 1000 steps did not); the short cosine anneals within the time box. The forward
-# pass runs under bf16 autocast (tensor cores; weights and optimiser stay fp32).
+# pass runs under bf16 autocast (tensor cores; weights and optimiser stay fp32). The loss is
+# the shipped weights' (phases 5-6 of training/light_cas/RECIPE): --distribution-loss 0.5 and
+# --single-modal.
 # Usage there: MINUTES=8 bash scripts/device_train.sh
 set -euo pipefail
 export PYTHONUNBUFFERED=1 PYTHONPATH="$PWD"
@@ -14,5 +16,6 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 python3 -m casstereo_core.cli train --preset light_cas --device cuda \
   --init casstereo_core/weights/light_cas.safetensors --out "$OUT/run" \
   --batch 16 --crop 384x768 --steps 3000 --warmup 500 --lr 3e-4 --seed 500000000 \
-  --minutes "$minutes" --checkpoint-minutes 2 --workers 14 --val-pairs 16 --precision bf16
+  --minutes "$minutes" --checkpoint-minutes 2 --workers 14 --val-pairs 16 --precision bf16 \
+  --distribution-loss 0.5 --single-modal
 rm -f "$OUT/run/checkpoint.pt"   # too large to come back; the weights and log do
