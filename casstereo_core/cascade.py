@@ -187,11 +187,15 @@ class CascadeStereo(nn.Module):
 
     def forward(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float | torch.Tensor | None = None,
                 timer: Timer = untimed, all_heads: bool = False,
-                single_modal_training: bool = False) -> CascadeOutput:
+                single_modal_training: bool = False,
+                guide: tuple[int, torch.Tensor] | None = None) -> CascadeOutput:
         """left, right: B x 3 x H x W in [0, 1], H and W multiples of preset.input_multiple;
         max_disparity: full-resolution pixels (a float, or a 0-d tensor for export).
         The stages' single-modal regression applies at inference, and in training only with
-        ``single_modal_training`` (otherwise training regresses over all planes)."""
+        ``single_modal_training`` (otherwise training regresses over all planes).
+        ``guide`` = (k, disparity B x 1 x H x W): refining stage k (numbered from 1) centres
+        its window on ``disparity`` where it is finite, not on stage k-1's output (the window
+        oracle of casstereo_core.coverage)."""
         multiple = self.preset.input_multiple
         if left.shape != right.shape or left.dim() != 4 or left.shape[1] != 3:
             raise ValueError(f"expected left and right B x 3 x H x W alike, got "
@@ -199,6 +203,8 @@ class CascadeStereo(nn.Module):
         if left.shape[-2] % multiple or left.shape[-1] % multiple:
             raise ValueError(f"input size {tuple(left.shape[-2:])} is not a multiple of {multiple}; pad first")
         max_disparity = self.check_max_disparity(max_disparity)
+        if guide is not None and not 2 <= guide[0] <= len(self.stages):
+            raise ValueError(f"guide stage must be a refining stage, 2 to {len(self.stages)}, got {guide[0]}")
         batch = left.shape[0]
         with timer("features"):
             pyramid = self.features(torch.cat([left, right], dim=0))
@@ -211,7 +217,10 @@ class CascadeStereo(nn.Module):
                 if k == 0:
                     hypotheses = None
                 else:
-                    center = F.avg_pool2d(outputs[-1].full.detach(), spec.stride)
+                    previous = outputs[-1].full.detach()
+                    if guide is not None and guide[0] == k + 1:
+                        previous = torch.where(torch.isfinite(guide[1]), guide[1], previous)
+                    center = F.avg_pool2d(previous, spec.stride)
                     spread = local_spread(center) if spec.spread else None
                     hypotheses = residual_hypotheses(center, spec.planes, spec.interval, max_disparity, spread)
                 outputs.append(stage(lf, rf, hypotheses, max_disparity, all_heads,

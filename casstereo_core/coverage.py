@@ -20,11 +20,17 @@ from .estimator import to_tensor
 CPU = torch.device("cpu")
 
 
-def network_output(model: CascadeStereo, left: np.ndarray, right: np.ndarray,
-                   max_disparity: float) -> CascadeOutput:
-    """All stages' output for one pair of H x W x 3 uint8 views, on the CPU."""
+def network_output(model: CascadeStereo, left: np.ndarray, right: np.ndarray, max_disparity: float,
+                   oracle: tuple[int, np.ndarray] | None = None) -> CascadeOutput:
+    """All stages' output for one pair of H x W x 3 uint8 views, on the CPU. ``oracle`` =
+    (k, H x W ground truth, NaN where unknown) centres refining stage k's window on the truth
+    where it is known: the errors a perfect stage k-1 would leave."""
+    guide = None
+    if oracle is not None:
+        truth = np.where(np.isfinite(oracle[1]) & (oracle[1] > 0), oracle[1], np.nan)
+        guide = (oracle[0], torch.from_numpy(truth.astype(np.float32))[None, None])
     with torch.inference_mode():
-        return model(to_tensor(left, CPU), to_tensor(right, CPU), max_disparity)
+        return model(to_tensor(left, CPU), to_tensor(right, CPU), max_disparity, guide=guide)
 
 
 @dataclass

@@ -1,11 +1,14 @@
 """Per cascade stage: how often its hypothesis window holds the ground truth, beside its bad-2.
 
     python scripts/window_coverage.py [WEIGHTS] [--pairs 40] [--regions] [--data DIR ...]
+                                      [--oracle K]
 
 On the held-out synthetic set (512x256) and each Middlebury-2014 / KITTI-2015 folder given.
 Where a stage's coverage is well below 100 %, the
 errors of that stage (and all after it) come from the window the stage before it placed,
-not from matching inside the window.
+not from matching inside the window. ``--oracle K`` centres stage K's window on the ground
+truth (where it is known) instead of on stage K-1's output: the bad-2 each stage from K on
+would leave after a perfect stage K-1.
 """
 from __future__ import annotations
 
@@ -40,19 +43,25 @@ def main() -> int:
                         help="one table per region of casstereo_core.error_regions as well")
     parser.add_argument("--data", type=Path, nargs="*", default=[],
                         help="Middlebury-2014 or KITTI-2015 folders, tables of their own")
+    parser.add_argument("--oracle", type=int, metavar="K",
+                        help="centre refining stage K's window on the ground truth")
     args = parser.parse_args()
     model = StereoEstimator.from_pretrained(weights=args.weights).model.eval()
+    if args.oracle is not None and not 2 <= args.oracle <= len(model.stages):
+        parser.error(f"--oracle must be a refining stage, 2 to {len(model.stages)}, got {args.oracle}")
     for title, pairs in analysis_sources(args.pairs, args.data):
         counts = {"all valid pixels": StageCoverage()}
         if args.regions:
             counts.update((name, StageCoverage()) for name in REGIONS)
         for p in progress(pairs, desc="coverage", unit="pair"):
             p = padded(p, model.preset.input_multiple)
-            out = network_output(model, p.left, p.right, p.max_disparity)
+            oracle = None if args.oracle is None else (args.oracle, p.disparity)
+            out = network_output(model, p.left, p.right, p.max_disparity, oracle)
             masks = region_masks(p.left, p.disparity, p.occlusion) if args.regions else {}
             for name, tally in counts.items():
                 tally.add_output(out, p.disparity, p.max_disparity, mask=masks.get(name))
-        print(f"{title}, {args.weights or 'shipped weights'}")
+        guided = "" if args.oracle is None else f", stage {args.oracle}'s window centred on the ground truth"
+        print(f"{title}, {args.weights or 'shipped weights'}{guided}")
         for name, tally in counts.items():
             print(f"\n{name}\n")
             print("| stage | GT inside the window (+-2 px), % | bad-2 of the stage's output, % |")

@@ -232,6 +232,30 @@ def test_window_coverage_counts_each_stage():
     assert masked.valid == int(((gt > 0) & (gt < 192.0) & half).sum()) > 0
 
 
+def test_window_oracle_centres_a_refining_stage_on_the_truth():
+    """Guided at stage 3, the stages before it are unchanged and stage 3's window holds the
+    truth but at depth steps; a guide unknown everywhere changes nothing; stage 1 has no
+    window to guide."""
+    from casstereo_core.coverage import StageCoverage, network_output
+    from casstereo_core.data import heldout_set
+    model = build_model(load_preset("light_cas")).eval()
+    sample = heldout_set(1, 64, 128, 192.0)[0]
+    gt = np.asarray(sample.disparity, np.float32)
+    plain = network_output(model, sample.left, sample.right, 192.0)
+    guided = network_output(model, sample.left, sample.right, 192.0, oracle=(3, gt))
+    assert torch.equal(plain.stages[1].full, guided.stages[1].full)
+    coverage = {}
+    for name, out in (("plain", plain), ("guided", guided)):
+        counts = StageCoverage()
+        counts.add_output(out, gt, 192.0)
+        coverage[name] = counts.rows()[2][1]
+    assert coverage["guided"] > 90.0 > coverage["plain"]
+    unknown = network_output(model, sample.left, sample.right, 192.0, oracle=(3, np.full_like(gt, np.nan)))
+    assert torch.equal(unknown.stages[2].full, plain.stages[2].full)
+    with pytest.raises(ValueError, match="refining stage, 2 to 3, got 1"):
+        network_output(model, sample.left, sample.right, 192.0, oracle=(1, gt))
+
+
 def test_error_regions_script_tables_network_and_sgbm(tmp_path):
     from test_evaluate import textured_pair, write_middlebury_scene
     write_middlebury_scene(tmp_path / "mb" / "Alpha", textured_pair("Alpha", 64, 128, 12, 1), ndisp=40)
