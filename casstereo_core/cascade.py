@@ -1,7 +1,7 @@
 """The N-stage cascade cost-volume network, composed from the parts in this package."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 import torch.nn.functional as F
@@ -12,6 +12,7 @@ from .fused_correlation import shifted_correlation, window_taps, windowed_correl
 from .hypotheses import (local_spread, residual_hypotheses, uniform_hypotheses, uniform_volume_planes,
                          volume_hypotheses)
 from .presets import Preset, StageSpec
+from .refinement import DisparityRefinement
 from .regression import confidence, single_modal_soft_argmin, soft_argmin
 from .regularization import CostAggregation2D, CostRegularization
 from .timing import Timer, untimed
@@ -165,13 +166,16 @@ class CascadeStage(nn.Module):
 
 
 class CascadeStereo(nn.Module):
-    """Feature pyramid plus stages; stage k+1 refines around stage k's prediction."""
+    """Feature pyramid plus stages; stage k+1 refines around stage k's prediction; an
+    optional refinement of the last stage's disparity before its upsampling."""
 
-    def __init__(self, preset: Preset, features: FeaturePyramid, stages: list[CascadeStage]) -> None:
+    def __init__(self, preset: Preset, features: FeaturePyramid, stages: list[CascadeStage],
+                 refinement: DisparityRefinement | None = None) -> None:
         super().__init__()
         self.preset = preset
         self.features = features
         self.stages = nn.ModuleList(stages)
+        self.refinement = refinement
 
     def check_max_disparity(self, max_disparity: float | torch.Tensor | None) -> float | torch.Tensor:
         """The preset's range when None; a number above it is refused. A 0-d tensor passes
@@ -225,11 +229,22 @@ class CascadeStereo(nn.Module):
                     hypotheses = residual_hypotheses(center, spec.planes, spec.interval, max_disparity, spread)
                 outputs.append(stage(lf, rf, hypotheses, max_disparity, all_heads,
                                      single_modal=single_modal_training or not self.training))
+                if self.refinement is not None and k == len(self.stages) - 1:
+                    outputs[-1] = self.refined(outputs[-1], stage, lf[0], left, right, all_heads)
         last = outputs[-1]
         radius = max(1.0, self.stages[-1].spec.interval)
         conf = confidence(last.probability, last.hypotheses, last.disparity, radius)
         conf = F.interpolate(conf, size=left.shape[-2:], mode="bilinear", align_corners=False)
         return CascadeOutput(outputs, last.full, conf.clamp(0.0, 1.0))
+
+    def refined(self, out: StageOutput, stage: CascadeStage, features: torch.Tensor, left: torch.Tensor,
+                right: torch.Tensor, all_heads: bool) -> StageOutput:
+        """The last stage's output with its disparity refined, then upsampled by the stage's
+        own upsampler; the unrefined disparity becomes a training head (with ``all_heads``).
+        features: the stage's left features B x C x h x w; left, right: B x 3 x H x W."""
+        disparity = self.refinement(out.disparity, features, out.probability, left, right)
+        heads = [*out.aux_full, out.full] if all_heads else []
+        return replace(out, disparity=disparity, full=stage.upsampler(disparity, features), aux_full=heads)
 
 
 def build_model(preset: Preset) -> CascadeStereo:
@@ -238,4 +253,7 @@ def build_model(preset: Preset) -> CascadeStereo:
                  "light": LightBackbone}
     features = FeaturePyramid(backbones[preset.backbone](), [s.stride for s in preset.stages],
                               [s.channels for s in preset.stages], [s.concat for s in preset.stages])
-    return CascadeStereo(preset, features, [CascadeStage(s) for s in preset.stages])
+    last = preset.stages[-1]
+    refinement = None if preset.refinement is None else DisparityRefinement(
+        preset.refinement, last.channels, last.stride)
+    return CascadeStereo(preset, features, [CascadeStage(s) for s in preset.stages], refinement)

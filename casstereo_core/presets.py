@@ -67,6 +67,20 @@ class StageSpec:
 
 
 @dataclass(frozen=True)
+class RefinementSpec:
+    """Residual refinement of the last stage's disparity at that stage's resolution, before its
+    upsampling, guided by the left image and the warped right image's photometric error.
+
+    channels: width of its 2D convolutions; dilations: one residual 3x3 convolution per entry
+    (their sum sets the reach). In training the refined disparity is the last stage's final
+    head and the unrefined one a head before it (``loss.head_weights``).
+    """
+
+    channels: int
+    dilations: tuple[int, ...]
+
+
+@dataclass(frozen=True)
 class Preset:
     """A network preset: backbone, stages coarse to fine, max disparity, loss weights."""
 
@@ -76,6 +90,7 @@ class Preset:
     max_disparity: float
     stages: tuple[StageSpec, ...]
     loss_weights: tuple[float, ...]
+    refinement: RefinementSpec | None = None
 
     @property
     def input_multiple(self) -> int:
@@ -86,6 +101,10 @@ class Preset:
         d = dataclasses.asdict(self)
         d["stages"] = [dataclasses.asdict(s) for s in self.stages]
         d["loss_weights"] = list(self.loss_weights)
+        if self.refinement is None:
+            del d["refinement"]
+        else:
+            d["refinement"]["dilations"] = list(self.refinement.dilations)
         return d
 
     def to_json(self) -> str:
@@ -101,10 +120,18 @@ class Preset:
         train and load either way."""
         return self.over_all_planes() == other.over_all_planes()
 
+    def cascade(self) -> Preset:
+        """The cascade alone: no refinement, name, description or loss weights (what weights
+        of another preset must match for ``casstereo train --init`` to start this one)."""
+        return dataclasses.replace(self.over_all_planes(), name="", description="", refinement=None,
+                                   loss_weights=())
+
 
 _STAGE_TYPES: dict[str, type] = {f.name: f.type for f in dataclasses.fields(StageSpec)}
 _STAGE_REQUIRED = [f.name for f in dataclasses.fields(StageSpec) if f.default is dataclasses.MISSING]
-_TOP_KEYS = {"name", "description", "backbone", "max_disparity", "stages", "loss_weights"}
+_TOP_KEYS = {"name", "description", "backbone", "max_disparity", "stages", "loss_weights", "refinement"}
+_OPTIONAL_KEYS = {"description", "refinement"}
+_REFINEMENT_KEYS = {"channels", "dilations"}
 
 
 def _check_number(where: str, value: Any, kind: str) -> float | int | bool | str:
@@ -169,7 +196,7 @@ def parse_preset(raw: Any, source: str = "preset") -> Preset:
     unknown = set(raw) - _TOP_KEYS
     if unknown:
         raise PresetError(f"{source}: unknown key {sorted(unknown)[0]!r}")
-    for key in sorted(_TOP_KEYS - {"description"}):
+    for key in sorted(_TOP_KEYS - _OPTIONAL_KEYS):
         if key not in raw:
             raise PresetError(f"{source}.{key}: missing")
     if raw["backbone"] not in BACKBONES:
@@ -198,8 +225,28 @@ def parse_preset(raw: Any, source: str = "preset") -> Preset:
     name = raw["name"]
     if not isinstance(name, str) or not name:
         raise PresetError(f"{source}.name: expected a non-empty string")
+    refinement = _parse_refinement(source, raw["refinement"]) if raw.get("refinement") is not None else None
     return Preset(name=name, description=str(raw.get("description", "")), backbone=raw["backbone"],
-                  max_disparity=max_disparity, stages=stages, loss_weights=weights)
+                  max_disparity=max_disparity, stages=stages, loss_weights=weights, refinement=refinement)
+
+
+def _parse_refinement(source: str, raw: Any) -> RefinementSpec:
+    where = f"{source}.refinement"
+    if not isinstance(raw, dict):
+        raise PresetError(f"{where}: expected a mapping, got {type(raw).__name__}")
+    if unknown := set(raw) - _REFINEMENT_KEYS:
+        raise PresetError(f"{where}: unknown key {sorted(unknown)[0]!r}")
+    if missing := _REFINEMENT_KEYS - set(raw):
+        raise PresetError(f"{where}.{sorted(missing)[0]}: missing")
+    channels = _check_number(f"{where}.channels", raw["channels"], "int")
+    if channels <= 0:
+        raise PresetError(f"{where}.channels: must be positive, got {channels}")
+    if not isinstance(raw["dilations"], list) or not raw["dilations"]:
+        raise PresetError(f"{where}.dilations: expected a non-empty list of positive integers")
+    dilations = tuple(_check_number(f"{where}.dilations[{i}]", d, "int") for i, d in enumerate(raw["dilations"]))
+    if min(dilations) <= 0:
+        raise PresetError(f"{where}.dilations: must be positive, got {list(dilations)}")
+    return RefinementSpec(channels=channels, dilations=dilations)
 
 
 def _preset_files() -> dict[str, Any]:

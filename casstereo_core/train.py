@@ -59,6 +59,7 @@ class Recipe:
     scenes: str
     distribution_weight: float = 0.0
     single_modal: bool = False
+    train_only: str = ""
 
     def schedule(self, step: int) -> float:
         """LR factor: linear warm-up, then cosine decay to 5 % at total_steps."""
@@ -113,6 +114,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--single-modal", action="store_true",
                         help="train with the preset's single-modal regression, as inference runs "
                              "(default: training regresses over all planes)")
+    parser.add_argument("--train-only", default="", choices=["", "refinement"],
+                        help="train only this module of the network, the rest frozen as --init gives it "
+                             "(refinement: a preset's refinement added to trained cascade weights)")
     parser.add_argument("--device", default="auto")
     parser.add_argument("--precision", default="fp32", choices=["fp32", "bf16"],
                         help="bf16: the network's forward pass under bf16 autocast, weights, loss and "
@@ -134,6 +138,27 @@ def channels_last_2d(model: CascadeStereo) -> CascadeStereo:
         if isinstance(module, torch.nn.Conv2d):
             module.to(memory_format=torch.channels_last)
     return model
+
+
+def trainable(model: CascadeStereo, train_only: str) -> list[torch.nn.Parameter]:
+    """The parameters to optimise: all, or only module ``train_only``'s; the others stop
+    taking gradients."""
+    if not train_only:
+        return list(model.parameters())
+    if getattr(model, train_only, None) is None:
+        raise ValueError(f"--train-only {train_only}: preset {model.preset.name} has no {train_only}")
+    for name, parameter in model.named_parameters():
+        parameter.requires_grad_(name.startswith(train_only + "."))
+    return [p for p in model.parameters() if p.requires_grad]
+
+
+def train_mode(model: CascadeStereo, train_only: str) -> None:
+    """Training mode, except for the modules ``train_only`` freezes: their batch norms keep
+    normalising with the statistics they were trained with."""
+    model.train()
+    for name, child in model.named_children():
+        if train_only and name != train_only:
+            child.eval()
 
 
 def _crop(text: str) -> tuple[int, int]:
@@ -182,16 +207,22 @@ def load_checkpoint(path: Path, recipe: Recipe) -> dict:
     return state
 
 
-def init_from(model: CascadeStereo, path: Path, preset: Preset) -> list[dict]:
-    """Load weights into a new run's model; returns the training history they carry
-    (earlier runs first, that file's own run last)."""
+def init_from(model: CascadeStereo, path: Path, preset: Preset) -> tuple[list[dict], bool]:
+    """Load weights into a new run's model: weights of the same network, or of a preset with
+    the same cascade and no refinement when the run's preset adds one. Returns the training
+    history they carry (earlier runs first, that file's own run last) and whether a module
+    starts untrained."""
     tensors, saved, metadata = read_weights(path)
+    fresh = ""
     if not saved.same_network(preset):
-        raise CheckpointError(f"--init {path} holds preset {saved.name!r} that differs from the run's {preset.name!r}")
-    load_into(model, tensors, str(path))
+        if saved.refinement is not None or preset.refinement is None or saved.cascade() != preset.cascade():
+            raise CheckpointError(f"--init {path} holds preset {saved.name!r} that differs from the run's {preset.name!r}")
+        fresh = "refinement."
+        print(f"--init {path}: preset {saved.name!r} has the run's cascade; the refinement starts untrained")
+    load_into(model, tensors, str(path), fresh)
     run: dict = {"weights": str(path), "hardware": metadata.get("hardware", "unknown"), "train_minutes": 0.0}
     run.update({key: json.loads(metadata[key]) for key in ("recipe", "steps", "train_minutes") if key in metadata})
-    return [*json.loads(metadata.get("history", "[]")), run]
+    return [*json.loads(metadata.get("history", "[]")), run], bool(fresh)
 
 
 def save_checkpoint(path: Path, state: dict) -> None:
@@ -214,6 +245,8 @@ def loss_text(preset: Preset, recipe: Recipe) -> str:
         text += f", plus {recipe.distribution_weight:g} x each stage's histogram cross-entropy"
     if recipe.single_modal:
         text += ", single-modal regression as at inference"
+    if recipe.train_only:
+        text += f", only the {recipe.train_only} trained (the rest frozen)"
     return text
 
 
@@ -225,6 +258,7 @@ def precision_text(precisions: list[list]) -> str:
 def validate(model: CascadeStereo, pairs: list, device: torch.device) -> tuple[float, float]:
     """EPE and bad-2 (%) over the held-out pairs' valid pixels."""
     from .estimator import StereoEstimator
+    modes = {module: module.training for module in model.modules()}
     model.eval()
     est = StereoEstimator(model, device, trained=True)
     err_sum, bad, count = 0.0, 0, 0
@@ -235,7 +269,8 @@ def validate(model: CascadeStereo, pairs: list, device: torch.device) -> tuple[f
         err_sum += float(err.sum())
         bad += int((err > 2).sum())
         count += int(mask.sum())
-    model.train()
+    for module, mode in modes.items():
+        module.train(mode)
     return err_sum / max(count, 1), 100.0 * bad / max(count, 1)
 
 
@@ -263,7 +298,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out or f"runs/{preset.name}")
     recipe = Recipe(preset.name, args.batch * world, height, width, args.lr, args.weight_decay,
                     args.steps, args.warmup, args.clip, args.seed, args.augment, args.scenes,
-                    args.distribution_loss, args.single_modal)
+                    args.distribution_loss, args.single_modal, args.train_only)
     ckpt_path = out / CHECKPOINT
     if not args.resume and ckpt_path.exists():
         raise CheckpointError(f"{ckpt_path} exists: pass --resume to continue it, or choose another --out")
@@ -272,11 +307,11 @@ def run(args: argparse.Namespace) -> int:
 
     torch.manual_seed(args.seed)
     model = channels_last_2d(build_model(preset).to(device))
-    optimizer = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    optimizer = torch.optim.AdamW(trainable(model, args.train_only), lr=args.lr, weight_decay=args.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, recipe.schedule)
-    step, minutes_before, history, precisions = 0, 0.0, [], []
+    step, minutes_before, history, precisions, untrained = 0, 0.0, [], [], True
     if args.init:
-        history = init_from(model, args.init, preset)
+        history, untrained = init_from(model, args.init, preset)
     if args.resume:
         state = load_checkpoint(ckpt_path, recipe)
         if not preset_from_json(state["preset"], str(ckpt_path)).same_network(preset):
@@ -289,14 +324,14 @@ def run(args: argparse.Namespace) -> int:
         precisions = json.loads(state.get("precisions", '[[0, "fp32"]]'))
     if not precisions or precisions[-1][1] != args.precision:
         precisions.append([step, args.precision])
-    ema = WeightEMA(model, args.ema, trained=bool(args.init or args.resume)) if args.ema else None
+    ema = WeightEMA(model, args.ema, trained=args.resume or not untrained) if args.ema else None
     if ema is not None and args.resume:
         if "ema" in state:
             ema.load_state_dict(state["ema"])
         elif rank == 0:
             print(f"{ckpt_path} holds no weight average; it starts from the resumed weights")
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
-    model.train()
+    train_mode(model, args.train_only)
 
     dataset = ProceduralStereoDataset(10 ** 9, height, width, preset.max_disparity, base_seed=args.seed,
                                       config=SCENE_SETS[args.scenes], augment=args.augment)
@@ -374,7 +409,7 @@ def run(args: argparse.Namespace) -> int:
                                    recipe.distribution_weight)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), args.clip)
+            torch.nn.utils.clip_grad_norm_(optimizer.param_groups[0]["params"], args.clip)
             optimizer.step()
             scheduler.step()
             if ema is not None:

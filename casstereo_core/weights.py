@@ -83,17 +83,19 @@ def runnable_preset(spec: Preset, path: str | Path) -> Preset:
     return bundled
 
 
-def load_into(model: torch.nn.Module, tensors: dict[str, torch.Tensor], source: str) -> None:
-    """Copy tensors into the model after checking every name and shape."""
+def load_into(model: torch.nn.Module, tensors: dict[str, torch.Tensor], source: str, fresh: str = "") -> None:
+    """Copy tensors into the model after checking every name and shape; with ``fresh`` (a
+    module prefix such as "refinement."), that module's tensors may be absent and keep their
+    initial values."""
     expected = model.state_dict()
-    missing = sorted(set(expected) - set(tensors))
+    missing = sorted(k for k in set(expected) - set(tensors) if not (fresh and k.startswith(fresh)))
     unexpected = sorted(set(tensors) - set(expected))
     if missing:
         raise WeightsError(f"{source}: missing tensor {missing[0]!r} ({len(missing)} missing in all)")
     if unexpected:
         raise WeightsError(f"{source}: unexpected tensor {unexpected[0]!r} ({len(unexpected)} in all)")
     for name, value in expected.items():
-        if tensors[name].shape != value.shape:
+        if name in tensors and tensors[name].shape != value.shape:
             raise WeightsError(f"{source}: tensor {name!r} has shape {tuple(tensors[name].shape)}, "
                                f"the network expects {tuple(value.shape)}")
-    model.load_state_dict(tensors, strict=True)
+    model.load_state_dict(tensors, strict=not fresh)

@@ -46,6 +46,11 @@ def test_unknown_preset_lists_choices():
     (lambda p: p["stages"][0].update(groups=0, concat=4, correlation="cosine"), r"cosine needs group-wise"),
     (lambda p: p["stages"][0].update(aggregation="1d"), r"stages\[0\]\.aggregation: expected one of 3d, 2d"),
     (lambda p: p["stages"][0].update(single_modal_radius=-1), r"stages\[0\]\.single_modal_radius: must be >= 0"),
+    (lambda p: p.update(refinement=[16]), r"refinement: expected a mapping"),
+    (lambda p: p.update(refinement={"channels": 16}), r"refinement\.dilations: missing"),
+    (lambda p: p.update(refinement={"channels": 0, "dilations": [1]}), r"refinement\.channels: must be positive"),
+    (lambda p: p.update(refinement={"channels": 8, "dilations": [1, 0]}), r"refinement\.dilations: must be positive"),
+    (lambda p: p.update(refinement={"channels": 8, "dilations": [1], "gain": 2}), r"refinement: unknown key 'gain'"),
 ])
 def test_validation_names_the_key(edit, message):
     raw = copy.deepcopy(BASE)
@@ -64,3 +69,12 @@ def test_single_modal_radius_is_an_inference_setting():
     other = dataclasses.replace(light, stages=(dataclasses.replace(light.stages[0], planes=24, interval=8),
                                                *light.stages[1:]))
     assert not other.same_network(light)
+
+
+def test_refinement_is_part_of_the_network_and_survives_json():
+    from casstereo_core.presets import preset_from_json
+    light, refined = load_preset("light_cas"), load_preset("light_cas_refine")
+    assert light.refinement is None and refined.refinement.dilations == (1, 2, 4, 8, 1, 1)
+    assert not refined.same_network(light) and refined.cascade() == light.cascade()
+    assert preset_from_json(refined.to_json(), "x") == refined
+    assert "refinement" not in light.to_dict() and preset_from_json(light.to_json(), "x") == light

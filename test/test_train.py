@@ -112,6 +112,24 @@ def test_init_starts_a_new_run_from_weights_and_keeps_history(tmp_path, capsys):
     assert "differs from the run's 'gwcnet'" in capsys.readouterr().err
 
 
+def test_a_refinement_is_added_to_trained_weights_and_trained_alone(tmp_path, capsys):
+    assert _train(tmp_path / "a", "--stop-after", "1") == 0
+    first = tmp_path / "a" / "model.safetensors"
+    assert _train(tmp_path / "b", "--preset", "light_cas_refine", "--init", str(first),
+                  "--train-only", "refinement", "--stop-after", "2") == 0
+    assert "the refinement starts untrained" in capsys.readouterr().out
+    a, b = load_file(str(first)), load_file(str(tmp_path / "b" / "model.safetensors"))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    # the weight average of an untrained module warms up instead of holding its initial zeros
+    raw = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)["model"]["refinement.residual.weight"]
+    averaged = b["refinement.residual.weight"]
+    assert torch.any(raw != 0) and averaged.norm() > 0.5 * raw.norm()
+    assert _train(tmp_path / "c", "--train-only", "refinement", "--stop-after", "0") == 2
+    assert "--train-only refinement: preset light_cas has no refinement" in capsys.readouterr().err
+    assert _train(tmp_path / "d", "--init", str(tmp_path / "b" / "model.safetensors"), "--stop-after", "0") == 2
+    assert "holds preset 'light_cas_refine' that differs from the run's 'light_cas'" in capsys.readouterr().err
+
+
 def test_precision_can_change_on_resume_and_is_recorded(tmp_path, capsys):
     from casstereo_core.estimator import bf16_is_native
     from casstereo_core.weights import read_weights
