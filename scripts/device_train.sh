@@ -8,12 +8,15 @@
 # pass runs under bf16 autocast (tensor cores; weights and optimiser stay fp32). The loss is
 # the shipped weights' (phases 5-6 of training/light_cas/RECIPE): --distribution-loss 0.5 and
 # --single-modal.
+# PRESET=light_cas_refine trains the cascade and a refinement together, the refinement from
+# untrained (the CPU runs trained it alone on the frozen cascade, which did not help).
 # Usage there: MINUTES=8 bash scripts/device_train.sh
 set -euo pipefail
 export PYTHONUNBUFFERED=1 PYTHONPATH="$PWD"
 minutes=${MINUTES:-8}
+preset=${PRESET:-light_cas}
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
-python3 -m casstereo_core.cli train --preset light_cas --device cuda \
+python3 -m casstereo_core.cli train --preset "$preset" --device cuda \
   --init casstereo_core/weights/light_cas.safetensors --out "$OUT/run" \
   --batch 16 --crop 384x768 --steps 3000 --warmup 500 --lr 3e-4 --seed 500000000 \
   --minutes "$minutes" --checkpoint-minutes 2 --workers 14 --val-pairs 16 --precision bf16 \

@@ -133,3 +133,21 @@ def test_export_errors_leave_nothing(tmp_path, capsys, name, message):
     err = capsys.readouterr().err
     assert err.startswith("error: ") and message in err and err.count("\n") == 1
     assert not list(tmp_path.rglob("*.onnx*")) and not list(tmp_path.rglob("*.pt"))
+
+
+def test_a_refinement_exports_and_matches_torch(pair):
+    """The refinement's warping and neighbour shifts export: onnxruntime runs a preset that has
+    one (its head perturbed so that it moves the disparity) as PyTorch does."""
+    from casstereo_core.cascade import build_model
+    from casstereo_core.presets import load_preset
+    torch.manual_seed(0)
+    model = build_model(load_preset("light_cas_refine")).eval()
+    torch.nn.init.normal_(model.refinement.head.weight, std=0.3)
+    expected = StereoEstimator(model, trained=True).predict(*pair)
+    out = StereoEstimator(model, trained=True, backend="onnxruntime").predict(*pair)
+    both = np.isfinite(out.disparity) & np.isfinite(expected.disparity)
+    assert both.mean() > 0.99
+    assert np.abs(out.disparity - expected.disparity)[both].mean() < PARITY_PX
+    model.refinement = None
+    unrefined = StereoEstimator(model, trained=True).predict(*pair).disparity
+    assert np.nanmean(np.abs(unrefined - expected.disparity)) > 4 * PARITY_PX

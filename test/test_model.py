@@ -53,8 +53,8 @@ def test_gradients_reach_every_parameter(name, precision):
     left = torch.rand(2, 3, 2 * m, 4 * m)
     right = torch.roll(left, -3, dims=-1)
     gt = torch.full((2, 1, 2 * m, 4 * m), 3.0)
-    if model.refinement is not None:  # its residual starts at zero, which stops the gradient before it
-        torch.nn.init.normal_(model.refinement.residual.weight, std=0.1)
+    if model.refinement is not None:  # its head starts at zero, which stops the gradient before it
+        torch.nn.init.normal_(model.refinement.head.weight, std=0.1)
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
         out = model(left, right, max_disparity=2.0 * m, all_heads=True)
     assert out.disparity.dtype == torch.float32
@@ -309,9 +309,9 @@ def test_single_modal_radius_script_scores_each_variant_and_marks_the_presets():
 
 
 def test_refinement_starts_as_the_identity_and_trains_alone():
-    """Added to cascade weights, an untrained refinement returns the cascade's disparity; the
-    unrefined disparity is a training head; trained alone on one pair its loss falls and the
-    cascade's parameters do not move."""
+    """Added to cascade weights, an untrained refinement all but returns the cascade's
+    disparity (its gate starts almost shut); the unrefined disparity is a training head;
+    trained alone on one pair its loss falls and the cascade's parameters do not move."""
     from casstereo_core.data import heldout_set
     from casstereo_core.train import trainable, train_mode
     from casstereo_core.weights import load_into
@@ -324,7 +324,8 @@ def test_refinement_starts_as_the_identity_and_trains_alone():
                    for v in (sample.left, sample.right))
     gt = torch.from_numpy(np.asarray(sample.disparity, np.float32))[None, None]
     with torch.no_grad():
-        assert torch.equal(model.eval()(left, right).disparity, cascade(left, right).disparity)
+        change = model.eval()(left, right).disparity - cascade(left, right).disparity
+    assert 0 < change.abs().max() and change.abs().mean() < 0.02
     frozen = {k: v.clone() for k, v in model.state_dict().items() if not k.startswith("refinement.")}
     optimizer = torch.optim.Adam(trainable(model, "refinement"), lr=3e-3)
     train_mode(model, "refinement")
@@ -337,5 +338,6 @@ def test_refinement_starts_as_the_identity_and_trains_alone():
         loss.backward()
         optimizer.step()
         losses.append(loss.item())
-    assert losses[-1] < losses[0] and not torch.equal(refined, unrefined) and refined.min() >= 0
+    assert losses[-1] < losses[0] and (refined - unrefined).abs().mean() > change.abs().mean()
+    assert refined.min() >= 0
     assert all(torch.equal(v, model.state_dict()[k]) for k, v in frozen.items())

@@ -121,8 +121,8 @@ def test_a_refinement_is_added_to_trained_weights_and_trained_alone(tmp_path, ca
     a, b = load_file(str(first)), load_file(str(tmp_path / "b" / "model.safetensors"))
     assert all(torch.equal(a[k], b[k]) for k in a)
     # the weight average of an untrained module warms up instead of holding its initial zeros
-    raw = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)["model"]["refinement.residual.weight"]
-    averaged = b["refinement.residual.weight"]
+    raw = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)["model"]["refinement.head.weight"]
+    averaged = b["refinement.head.weight"]
     assert torch.any(raw != 0) and averaged.norm() > 0.5 * raw.norm()
     assert _train(tmp_path / "c", "--train-only", "refinement", "--stop-after", "0") == 2
     assert "--train-only refinement: preset light_cas has no refinement" in capsys.readouterr().err

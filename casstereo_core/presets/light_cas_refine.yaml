@@ -1,7 +1,8 @@
 name: light_cas_refine
 description: >-
-  light_cas plus an edge-aware residual refinement of the 1/2 stage's disparity (left image,
-  photometric error of the warped right image, dilated 2D convolutions) before its upsampling.
+  light_cas plus a refinement of the 1/2 stage's disparity before its upsampling: each pixel moves
+  towards a learned mix of its neighbours' disparities, guided by the left image and the
+  photometric error of the warped right image (an experiment; no weights ship for it).
 backbone: light
 max_disparity: 192
 stages:
