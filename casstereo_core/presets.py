@@ -68,8 +68,9 @@ class StageSpec:
 
 @dataclass(frozen=True)
 class RefinementSpec:
-    """Residual refinement of the last stage's disparity at that stage's resolution, before its
-    upsampling, guided by the left image and the warped right image's photometric error.
+    """Refinement of the last stage's disparity at that stage's resolution, before its
+    upsampling: a gated move towards a learned mix of its neighbours' disparities, guided by
+    the left image and the warped right image's photometric error (``refinement.py``).
 
     channels: width of its 2D convolutions; dilations: one residual 3x3 convolution per entry
     (their sum sets the reach). In training the refined disparity is the last stage's final
