@@ -313,6 +313,7 @@ def test_refinement_starts_as_the_identity_and_trains_alone():
     disparity (its gate starts almost shut); the unrefined disparity is a training head;
     trained alone on one pair its loss falls and the cascade's parameters do not move."""
     from casstereo_core.data import heldout_set
+    from casstereo_core.estimator import to_tensor
     from casstereo_core.train import trainable, train_mode
     from casstereo_core.weights import load_into
     torch.manual_seed(0)
@@ -320,8 +321,7 @@ def test_refinement_starts_as_the_identity_and_trains_alone():
     model = build_model(load_preset("light_cas_refine"))
     load_into(model, cascade.state_dict(), "cascade", fresh="refinement.")
     sample = heldout_set(1, 64, 128, 192.0)[0]
-    left, right = (torch.from_numpy(np.ascontiguousarray(v)).permute(2, 0, 1)[None].float() / 255
-                   for v in (sample.left, sample.right))
+    left, right = (to_tensor(v, torch.device("cpu")) for v in (sample.left, sample.right))
     gt = torch.from_numpy(np.asarray(sample.disparity, np.float32))[None, None]
     with torch.no_grad():
         change = model.eval()(left, right).disparity - cascade(left, right).disparity
