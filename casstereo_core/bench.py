@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import resource
 import subprocess
 import sys
@@ -57,25 +58,19 @@ def sample_pair(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     return sample.left, sample.right
 
 
-class _Scaled:
-    """An estimator whose ``predict`` runs the network at ``scale``."""
-
-    def __init__(self, estimator: Any, scale: float) -> None:
-        self.estimator, self.scale, self.trained = estimator, scale, estimator.trained
-
-    def predict(self, left: np.ndarray, right: np.ndarray) -> Any:
-        return self.estimator.predict(left, right, scale=self.scale)
-
-
 def make_runner(method: str, device: str, precision: str) -> Any:
     """SGBM, or the preset's estimator (shipped weights when there are any, else random ones)
-    with the method's backend variant and scale. ValueError names a bad method."""
+    with the method's backend variant, scale and census propagation
+    (``preset[:variant][@scale][+propagation]``). ValueError names a bad method."""
     if method == "sgbm":
         from .sgbm import SGBM
         return SGBM(num_disparities=SGBM_DISPARITIES)
-    from .estimator import StereoEstimator
+    from .estimator import Configured, StereoEstimator
     from .weights import shipped_weights
-    name, _, scale_text = method.partition("@")
+    configured, _, extra = method.partition("+")
+    if extra not in ("", "propagation"):
+        raise ValueError(f"unknown option +{extra} in {method!r}; the only one is +propagation")
+    name, _, scale_text = configured.partition("@")
     try:
         scale = float(scale_text or 1.0)
     except ValueError:
@@ -91,7 +86,9 @@ def make_runner(method: str, device: str, precision: str) -> Any:
         estimator = StereoEstimator.from_pretrained(preset=preset, **options)
     else:
         estimator = StereoEstimator.from_preset(preset, **options)
-    return _Scaled(estimator, scale) if scale != 1.0 else estimator
+    if scale == 1.0 and not extra:
+        return estimator
+    return Configured(estimator, scale, bool(extra))
 
 
 def measure(method: str, width: int, height: int, device: str, precision: str, warmup: int,
@@ -150,8 +147,12 @@ def accuracy(method: str, device: str, precision: str, pairs: int) -> dict[str, 
 def beside_sgbm(method: str, size: tuple[int, int], methods: list[str]) -> bool:
     """Whether the method's latency is taken against SGBM in its own process: the default
     preset's variants at SGBM_BAR_SIZE, when SGBM is benchmarked too."""
-    return ("sgbm" in methods and method.partition("@")[0].partition(":")[0] == DEFAULT_PRESET
-            and size == SGBM_BAR_SIZE)
+    return "sgbm" in methods and method_preset(method) == DEFAULT_PRESET and size == SGBM_BAR_SIZE
+
+
+def method_preset(method: str) -> str:
+    """The preset of a benchmark method (``preset[:variant][@scale][+propagation]``)."""
+    return re.split(r"[:@+]", method, maxsplit=1)[0]
 
 
 def _run_one(kind: str, method: str, size: tuple[int, int], args: argparse.Namespace,
@@ -178,7 +179,7 @@ def _ratio_rows(results: list[dict[str, Any]]) -> list[str]:
     pairs = [(cascade, single, w, h) for cascade, single in PAIRS.items()
              for (m, w, h) in sorted(index) if m == cascade and (single, w, h) in index]
     pairs += [(m, "sgbm", w, h) for (m, w, h) in sorted(index)
-              if m.partition("@")[0].partition(":")[0] == DEFAULT_PRESET and (w, h) == SGBM_BAR_SIZE
+              if method_preset(m) == DEFAULT_PRESET and (w, h) == SGBM_BAR_SIZE
               and ("sgbm", w, h) in index]
     rows = []
     for a, b, w, h in pairs:
@@ -256,8 +257,9 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sizes", default=DEFAULT_SIZES, help="comma-separated WxH")
     parser.add_argument("--methods", default=DEFAULT_METHODS,
-                        help="comma-separated: sgbm and/or PRESET[:VARIANT][@SCALE], VARIANT one of "
-                             + ", ".join(VARIANTS) + ", SCALE the network's input scale")
+                        help="comma-separated: sgbm and/or PRESET[:VARIANT][@SCALE][+propagation], VARIANT "
+                             "one of " + ", ".join(VARIANTS) + ", SCALE the network's input scale, "
+                             "+propagation with the census propagation at depth edges")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--precision", default="fp32", choices=["fp32", "fp16", "bf16"])
     parser.add_argument("--threads", type=int, default=0, help="torch and OpenCV threads (0: their defaults)")

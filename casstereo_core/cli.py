@@ -41,7 +41,8 @@ def cmd_infer(args: argparse.Namespace) -> int:
         raise CliError(f"output folder {out.parent} does not exist")
     left, right = read_image(args.left), read_image(args.right)
     estimator = load_estimator(args)
-    result = estimator.predict(left, right, max_disparity=args.max_disparity, scale=args.scale)
+    result = estimator.predict(left, right, max_disparity=args.max_disparity, scale=args.scale,
+                               propagation=args.propagation)
     if out.suffix.lower() == ".pfm":
         write_pfm(out, result.disparity)
     else:
@@ -99,6 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     infer.add_argument("-o", "--output", required=True, help="OUT.pfm or OUT.png (KITTI uint16, x256)")
     infer.add_argument("--max-disparity", type=float, default=None)
     infer.add_argument("--scale", type=float, default=1.0, help="run the network at this resolution factor")
+    infer.add_argument("--propagation", action="store_true", help="census propagation at depth edges")
     _add_model_arguments(infer)
     infer.set_defaults(func=cmd_infer)
 

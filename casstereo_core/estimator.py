@@ -14,6 +14,7 @@ from .allocator import keep_freed_memory
 from .backends import PRECISIONS, make_backend
 from .cascade import CascadeStereo, build_model
 from .presets import Preset, load_preset, presets
+from .propagation import propagate
 from .timing import SectionTimer
 from .weights import DEFAULT_PRESET, WeightsError, load_into, read_weights, runnable_preset, shipped_weights
 
@@ -26,7 +27,8 @@ class StereoOutput:
     """Result of one pair at the input's resolution, disparities in input pixels.
 
     disparity, confidence: H x W float32 (disparity NaN where invalid, confidence in [0, 1]);
-    stages: H x W float32 per stage, coarse to fine; timings_ms: per section and "total".
+    stages: H x W float32 per stage, coarse to fine (the network's own, before any census
+    propagation); timings_ms: per section and "total".
     """
 
     disparity: np.ndarray
@@ -178,9 +180,11 @@ class StereoEstimator:
                    backend=backend, compile=compile)
 
     def predict(self, left: np.ndarray, right: np.ndarray, max_disparity: float | None = None,
-                scale: float = 1.0) -> StereoOutput:
+                scale: float = 1.0, propagation: bool = False) -> StereoOutput:
         """Disparity of a rectified pair (see StereoOutput). ``scale`` < 1 runs the network at
-        a lower resolution; ``max_disparity`` (input pixels) overrides the preset's range."""
+        a lower resolution; ``max_disparity`` (input pixels) overrides the preset's range;
+        ``propagation`` applies the census propagation at depth edges (``propagation.py``)
+        to the final disparity, at the input's resolution."""
         start = time.perf_counter()
         if not 0.0 < scale <= 2.0:
             raise ValueError(f"scale must be in (0, 2], got {scale}")
@@ -210,7 +214,23 @@ class StereoEstimator:
                     maps[:, 1:] /= scale
                 maps = maps[0].cpu().numpy()
         stages = [np.where(np.isfinite(s), s, np.nan).astype(np.float32) for s in maps[1:]]
+        disparity = stages[-1]
+        if propagation:
+            with timer("propagation"):
+                disparity = propagate(np.nan_to_num(disparity), left, right)[0]
         timings = dict(timer.ms)
         timings["total"] = 1000.0 * (time.perf_counter() - start)
-        return StereoOutput(disparity=stages[-1], confidence=np.clip(np.nan_to_num(maps[0]), 0.0, 1.0),
+        return StereoOutput(disparity=disparity, confidence=np.clip(np.nan_to_num(maps[0]), 0.0, 1.0),
                             stages=stages, timings_ms=timings)
+
+
+class Configured:
+    """An estimator whose ``predict`` uses fixed options (the network's ``scale``, census
+    ``propagation``): one method in ``casstereo bench`` and ``casstereo eval``."""
+
+    def __init__(self, estimator: StereoEstimator, scale: float, propagation: bool) -> None:
+        self.estimator, self.scale, self.propagation = estimator, scale, propagation
+        self.trained = estimator.trained
+
+    def predict(self, left: np.ndarray, right: np.ndarray, max_disparity: float | None = None) -> StereoOutput:
+        return self.estimator.predict(left, right, max_disparity, scale=self.scale, propagation=self.propagation)

@@ -370,6 +370,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scale", type=float, default=1.0,
                         help="resize every pair by this factor before evaluating")
     parser.add_argument("--device", default="cpu", help="torch device for the network")
+    parser.add_argument("--propagation", action="store_true",
+                        help="score the network with the census propagation at depth edges")
 
 
 def _prefixed(prefix: str, items: Iterable[PairRecord | SkippedPair]
@@ -382,12 +384,12 @@ def _prefixed(prefix: str, items: Iterable[PairRecord | SkippedPair]
 def _build_methods(args: argparse.Namespace) -> dict[str, Any]:
     """The network estimator and, unless --no-sgbm, the SGBM baseline."""
     from . import StereoEstimator
+    from .estimator import Configured
 
     if args.weights is not None and not Path(args.weights).is_file():
         raise FileNotFoundError(f"weights file not found: {args.weights}")
-    methods: dict[str, Any] = {
-        NETWORK_NAME: StereoEstimator.from_pretrained(weights=args.weights, preset=args.preset,
-                                                      device=args.device)}
+    estimator = StereoEstimator.from_pretrained(weights=args.weights, preset=args.preset, device=args.device)
+    methods: dict[str, Any] = {NETWORK_NAME: Configured(estimator, 1.0, True) if args.propagation else estimator}
     if not args.no_sgbm:
         methods[SGBM_NAME] = SGBM()
     return methods

@@ -256,6 +256,7 @@ class StereoNode(Node):
         info = {"device": str(estimator.device), "preset": estimator.preset.name,
                 "weights": str(estimator.source), "precision": estimator.precision,
                 "backend": estimator.backend.name, "scale": f"{params.scale:g}",
+                "propagation": str(params.propagation).lower(),
                 "max disparity (px)": f"{pipeline.max_disparity:g}",
                 "torch threads": str(params.torch_threads or torch.get_num_threads())}
         report = self._diag.report(time.monotonic(), self.get_clock().now().to_msg(), info,

@@ -49,6 +49,8 @@ class StereoParams:
                                   bounds=(0.0, 1024.0))
     scale: float = _param(1.0, "run the network at this fraction of the input size; outputs stay "
                                "at the input size", bounds=(0.1, 2.0))
+    propagation: bool = _param(False, "census propagation at depth edges: pixels near an edge take a "
+                                      "neighbour's disparity where it matches the images clearly better")
     confidence_threshold: float = _param(0.0, "pixels with a lower confidence are invalid (NaN) in "
                                               "disparity, depth and points", bounds=(0.0, 1.0))
     publish_depth: bool = _param(True, "publish depth (needs a non-zero baseline)")

@@ -155,7 +155,7 @@ class StereoPipeline:
         decoded = time.perf_counter()
         try:
             out = self.estimator.predict(left.pixels, right.pixels, max_disparity=self.params.max_disparity or None,
-                                         scale=self.params.scale)
+                                         scale=self.params.scale, propagation=self.params.propagation)
         except ValueError as exc:
             raise InputError("invalid_input", str(exc)) from None
         inferred = time.perf_counter()

@@ -237,6 +237,17 @@ def test_run_end_to_end_with_saved_weights(tmp_path: Path, middlebury: Path, wei
     assert read_image(out / "panels" / "mb_Alpha.png").shape == (3 * 48, 2 * 96, 3)
 
 
+def test_propagation_option_scores_the_network_with_it(tmp_path: Path, middlebury: Path, weights: Path,
+                                                      capsys: pytest.CaptureFixture) -> None:
+    from casstereo_core.evaluate import NETWORK_NAME, _build_methods, _takes_max_disparity
+    args = parse("--weights", str(weights), "--data", str(middlebury), "--out", str(tmp_path / "out"),
+                 "--no-sgbm", "--propagation")
+    network = _build_methods(args)[NETWORK_NAME]
+    assert network.propagation and _takes_max_disparity(network)  # the pair's bound still reaches it
+    assert run(args) == 0 and "| casstereo |" in capsys.readouterr().out
+    assert not parse("--data", "a").propagation
+
+
 def test_run_scores_each_source_in_its_own_table(tmp_path: Path, middlebury: Path,
                                                 kitti: Path, weights: Path,
                                                 capsys: pytest.CaptureFixture) -> None:

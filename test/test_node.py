@@ -331,6 +331,11 @@ def test_parameter_changes_at_runtime(node, rig, weights):
     depth = image_to_array(rig.output_for("depth", stamp_ns(frame[2])))
     assert np.isnan(depth[np.isnan(disparity)]).all()
     assert all(r.successful for r in rig.set_parameters({"scale": 1.0, "confidence_threshold": 0.0}))
+    assert rig.set_parameters({"propagation": True})[0].successful
+    rig.wait_status(lambda s: s.values["propagation"] == "true", 3.0, "census propagation on")
+    _, propagated = send(rig, good(sample))
+    assert np.isfinite(image_to_array(propagated.image)).all()
+    assert rig.set_parameters({"propagation": False})[0].successful
 
     (result,) = rig.set_parameters({"approximate_sync": True})
     assert result.successful and rig.set_parameters({"approximate_sync_tolerance_seconds": 0.02})[0].successful

@@ -95,6 +95,12 @@ def test_timings_cover_every_stage(estimator, sample):
     assert timings["total"] >= timings["inference"] >= timings["stage3"]
 
 
+def test_propagation_parameter_reaches_predict(estimator, sample):
+    plain, propagated = run(estimator, sample), run(estimator, sample, propagation=True)
+    assert "propagation" in propagated.timings_ms and "propagation" not in plain.timings_ms
+    assert propagated.timings_ms["inference"] >= propagated.timings_ms["propagation"]
+
+
 def test_switches_threshold_and_16bit_depth(estimator, sample):
     quiet = run(estimator, sample, publish_depth=False, publish_confidence=False, publish_color=False)
     assert list(quiet.outputs) == ["disparity", "disparity/image"]
