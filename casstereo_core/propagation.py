@@ -11,8 +11,8 @@ at the disparity rounded to a pixel, at least ``MARGIN`` bits lower than the pix
 below ``MATCHED`` bits (so that occluded pixels, which match nothing, keep theirs). The census
 compares each pixel with its neighbours only, so gain and gamma differences between the
 cameras do not change it. The three settings were chosen on the procedural tuning pairs
-(``heldout_set(base=TUNING_SEED_BASE)``), never on a real pair: the most bad-2 removed for at
-most 0.5 % more EPE there.
+(``heldout_set(base=TUNING_SEED_BASE)``, ``scripts/propagation_settings.py``), never on a real
+pair: the most bad-2 removed for at most 0.5 % more EPE there, the lower EPE among equals.
 """
 from __future__ import annotations
 
@@ -89,8 +89,10 @@ def local_spread(disparity: np.ndarray, window: int = SPREAD_WINDOW) -> np.ndarr
     return cv2.dilate(disparity, kernel) - cv2.erode(disparity, kernel)
 
 
-def propagate(disparity: np.ndarray, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The disparity with pixels near depth edges switched to a better-matching neighbour's.
+def propagate(disparity: np.ndarray, left: np.ndarray, right: np.ndarray, margin: float = MARGIN,
+              gate: float = GATE, matched: float = MATCHED) -> tuple[np.ndarray, np.ndarray]:
+    """The disparity with pixels near depth edges switched to a better-matching neighbour's
+    (the settings as in the module's docstring; ``scripts/propagation_settings.py`` tries others).
 
     disparity: H x W float32 in pixels of these images (finite); left, right: the rectified
     views, H x W or H x W x C alike. Returns (disparity H x W float32, switched H x W bool).
@@ -107,5 +109,5 @@ def propagate(disparity: np.ndarray, left: np.ndarray, right: np.ndarray) -> tup
         better = cost < best
         np.copyto(best, cost, where=better)
         np.copyto(chosen, candidate, where=better)
-    switched = (best < own - MARGIN) & (best < MATCHED) & (local_spread(disparity) > GATE)
+    switched = (best < own - margin) & (best < matched) & (local_spread(disparity) > gate)
     return np.where(switched, chosen, disparity), switched
