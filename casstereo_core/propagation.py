@@ -21,14 +21,14 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-CENSUS_RADIUS = 2  # 5x5: 24 bits, in three bytes
+CENSUS_RADIUS = 2  # 5x5
+CENSUS_BITS = (2 * CENSUS_RADIUS + 1) ** 2 - 1  # 24, packed into the first three of four bytes
 BOX = 5
 SHIFTS = tuple((0, s * k) for k in (2, 4, 8, 16) for s in (1, -1)) + tuple((s * k, 0) for k in (2, 4, 8) for s in (1, -1))
 MARGIN = 3.0
 GATE = 8.0
 MATCHED = 4.0
 SPREAD_WINDOW = 9
-_BITS = 8 * 3
 _POPCOUNT = np.array([bin(i).count("1") for i in range(256)], dtype=np.uint8)
 
 
@@ -63,7 +63,7 @@ def matching_cost(left_code: np.ndarray, right_code: np.ndarray, disparity: np.n
     warped = cv2.remap(right_code, columns, _grid(h, w)[1], cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
     differing = cv2.transform(cv2.LUT(cv2.bitwise_xor(left_code, warped), _POPCOUNT),
                               np.ones((1, 4), dtype=np.float32))
-    differing = cv2.max(differing, (columns < 0).view(np.uint8) * np.uint8(_BITS))
+    differing = cv2.max(differing, (columns < 0).view(np.uint8) * np.uint8(CENSUS_BITS))
     return cv2.boxFilter(differing, cv2.CV_32F, (BOX, BOX), borderType=cv2.BORDER_REPLICATE)
 
 
