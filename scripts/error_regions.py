@@ -1,6 +1,6 @@
 """Bad-2 by region (out of view, occluded, near a depth edge, flat, textured), network and SGBM.
 
-    python scripts/error_regions.py [WEIGHTS] [--pairs 40] [--data DIR ...]
+    python scripts/error_regions.py [WEIGHTS] [--pairs 40] [--data DIR ...] [--propagation]
 
 On the held-out synthetic set (512x256) and on each Middlebury-2014 / KITTI-2015 folder
 given (occlusions from the left ground truth there), dense: SGBM's holes are filled from the
@@ -26,17 +26,20 @@ def main() -> int:
     parser.add_argument("--pairs", type=int, default=40, help="held-out synthetic pairs (0: none)")
     parser.add_argument("--data", type=Path, nargs="*", default=[],
                         help="Middlebury-2014 or KITTI-2015 folders, one table each")
+    parser.add_argument("--propagation", action="store_true", help="the network with the census propagation")
     args = parser.parse_args()
     estimator = StereoEstimator.from_pretrained(weights=args.weights)
     sgbm = SGBM()
     for title, pairs in analysis_sources(args.pairs, args.data):
         ours, theirs = RegionErrors(), RegionErrors()
         for p in progress(pairs, desc="regions", unit="pair"):
-            prediction = estimator.predict(p.left, p.right, max_disparity=p.max_disparity).disparity
+            prediction = estimator.predict(p.left, p.right, max_disparity=p.max_disparity,
+                                           propagation=args.propagation).disparity
             ours.add(prediction, p.left, p.disparity, p.occlusion)
             filled = fill_holes_background(sgbm.predict(p.left, p.right, p.max_disparity).disparity)
             theirs.add(filled, p.left, p.disparity, p.occlusion)
-        print(f"{title}, {args.weights or 'shipped weights'}; dense\n")
+        with_propagation = ", census propagation" if args.propagation else ""
+        print(f"{title}, {args.weights or 'shipped weights'}{with_propagation}; dense\n")
         print("| region | % of pixels | bad-2 % | % of all bad | SGBM bad-2 % | SGBM % of all bad |")
         print("| --- | ---: | ---: | ---: | ---: | ---: |")
         for (name, share, bad, part), (_, _, sgbm_bad, sgbm_part) in zip(ours.rows(), theirs.rows()):
