@@ -61,8 +61,8 @@ def matching_cost(left_code: np.ndarray, right_code: np.ndarray, disparity: np.n
     h, w = disparity.shape
     columns = _grid(h, w)[0] - np.round(disparity)
     warped = cv2.remap(right_code, columns, _grid(h, w)[1], cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
-    differing = cv2.transform(cv2.LUT(cv2.bitwise_xor(left_code, warped), _POPCOUNT),
-                              np.ones((1, 4), dtype=np.float32))
+    per_byte = cv2.LUT(cv2.bitwise_xor(left_code, warped), _POPCOUNT).view(np.uint32)[..., 0]
+    differing = ((per_byte * np.uint32(0x01010101)) >> 24).astype(np.uint8)  # the four bytes' sum
     differing = cv2.max(differing, (columns < 0).view(np.uint8) * np.uint8(CENSUS_BITS))
     return cv2.boxFilter(differing, cv2.CV_32F, (BOX, BOX), borderType=cv2.BORDER_REPLICATE)
 
