@@ -5,7 +5,7 @@ import dataclasses
 import json
 from dataclasses import dataclass
 from importlib import resources
-from typing import Any
+from typing import Any, Callable
 
 import yaml
 
@@ -260,17 +260,44 @@ def presets() -> list[str]:
     return sorted(_preset_files())
 
 
-def load_preset(name: str) -> Preset:
-    """Load and validate a bundled preset by name."""
+def _read_yaml(name: str) -> Any:
+    """The mapping of bundled preset ``name``'s YAML file, as written (no base resolved)."""
     files = _preset_files()
     if name not in files:
         raise PresetError(f"unknown preset {name!r}; available: {', '.join(sorted(files))}")
-    source = f"presets/{name}.yaml"
     try:
-        raw = yaml.safe_load(files[name].read_text())
+        return yaml.safe_load(files[name].read_text())
     except yaml.YAMLError as exc:
-        raise PresetError(f"{source}: not valid YAML ({exc})") from None
-    preset = parse_preset(raw, source)
+        raise PresetError(f"presets/{name}.yaml: not valid YAML ({exc})") from None
+
+
+def resolve_base(raw: Any, name: str, read: Callable[[str], Any] = _read_yaml) -> Any:
+    """A preset mapping with its ``base`` key resolved: the named preset's mapping (its own base
+    resolved first), whose top-level keys this one's replace. ``read`` gives a preset's mapping
+    by name; an unknown base or a cycle is a PresetError naming the file's ``base`` key."""
+    chain = [name]
+    while isinstance(raw, dict) and "base" in raw:
+        where = f"presets/{chain[-1]}.yaml.base"
+        base = raw["base"]
+        if not isinstance(base, str):
+            raise PresetError(f"{where}: expected a preset name, got {base!r}")
+        if base in chain:
+            raise PresetError(f"{where}: presets form a cycle: {' -> '.join([*chain, base])}")
+        try:
+            inherited = read(base)
+        except PresetError as exc:
+            raise PresetError(f"{where}: {exc}") from None
+        if not isinstance(inherited, dict):
+            raise PresetError(f"{where}: presets/{base}.yaml is not a mapping")
+        raw = {**inherited, **{k: v for k, v in raw.items() if k != "base"}}
+        chain.append(base)
+    return raw
+
+
+def load_preset(name: str) -> Preset:
+    """Load and validate a bundled preset by name (a ``base`` key names the preset it extends)."""
+    source = f"presets/{name}.yaml"
+    preset = parse_preset(resolve_base(_read_yaml(name), name), source)
     if preset.name != name:
         raise PresetError(f"{source}.name: {preset.name!r} differs from the file name")
     return preset

@@ -78,3 +78,25 @@ def test_refinement_is_part_of_the_network_and_survives_json():
     assert not refined.same_network(light) and refined.cascade() == light.cascade()
     assert preset_from_json(refined.to_json(), "x") == refined
     assert "refinement" not in light.to_dict() and preset_from_json(light.to_json(), "x") == light
+
+
+def test_base_extends_another_preset_and_names_its_problems():
+    from casstereo_core.presets import resolve_base
+    light, refined = load_preset("light_cas"), load_preset("light_cas_refine")
+    assert refined.stages == light.stages and refined.loss_weights == light.loss_weights
+    files = {"t": BASE, "loop1": {"base": "loop2"}, "loop2": {"base": "loop1"}, "list": [1]}
+
+    def read(name):
+        if name not in files:
+            raise PresetError(f"unknown preset {name!r}")
+        return copy.deepcopy(files[name])
+
+    child = resolve_base({"base": "t", "name": "u", "loss_weights": [2.0]}, "u", read)
+    assert "base" not in child and child["stages"] == BASE["stages"] and child["loss_weights"] == [2.0]
+    assert parse_preset(child).name == "u" and BASE["name"] == "t"
+    for raw, message in [({"base": "nope"}, r"presets/x\.yaml\.base: unknown preset 'nope'"),
+                         ({"base": 3}, r"presets/x\.yaml\.base: expected a preset name"),
+                         ({"base": "loop1"}, r"presets/loop2\.yaml\.base: presets form a cycle: x -> loop1 -> loop2 -> loop1"),
+                         ({"base": "list"}, r"presets/list\.yaml is not a mapping")]:
+        with pytest.raises(PresetError, match=message):
+            resolve_base(raw, "x", read)

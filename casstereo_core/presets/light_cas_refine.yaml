@@ -3,16 +3,5 @@ description: >-
   light_cas plus a refinement of the 1/2 stage's disparity before its upsampling: each pixel moves
   towards a learned mix of its neighbours' disparities, guided by the left image and the
   photometric error of the warped right image (an experiment; no weights ship for it).
-backbone: light
-max_disparity: 192
-stages:
-  - {stride: 8, planes: 48, interval: 4, volume_planes: 24, channels: 64, groups: 8, concat: 0,
-     regularization_channels: 16, hourglasses: 1, aggregation: 3d, correlation: cosine,
-     single_modal_radius: 4}
-  - {stride: 4, planes: 16, interval: 1, volume_planes: 16, channels: 32, groups: 8, concat: 0,
-     regularization_channels: 48, hourglasses: 1, aggregation: 2d, correlation: cosine, spread: true,
-     single_modal_radius: 4}
-  - {stride: 2, planes: 8, interval: 0.5, volume_planes: 8, channels: 16, groups: 4, concat: 0,
-     regularization_channels: 16, hourglasses: 1, aggregation: 2d, correlation: cosine}
-loss_weights: [0.5, 1.0, 2.0]
+base: light_cas
 refinement: {channels: 12, dilations: [1, 2, 4, 8, 1, 1]}
