@@ -60,6 +60,7 @@ class Recipe:
     distribution_weight: float = 0.0
     single_modal: bool = False
     train_only: str = ""
+    low_noise: float = 0.0
 
     def schedule(self, step: int) -> float:
         """LR factor: linear warm-up, then cosine decay to 5 % at total_steps."""
@@ -108,6 +109,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "a first curriculum phase)")
     parser.add_argument("--scenes", default="full", choices=["simple", "full"],
                         help="scene generator level (simple: a first curriculum phase)")
+    parser.add_argument("--low-noise", type=float, default=0.0,
+                        help="share of training pairs with a quarter of the sensor noise (a well-lit, "
+                             "low-gain camera, like the DSLR-made Middlebury scenes; 0: all at the "
+                             "robot-camera range)")
     parser.add_argument("--distribution-loss", type=float, default=0.0,
                         help="weight of each stage's cross-entropy against the ground truth's "
                              "disparity histogram over its hypotheses (0: smooth-L1 only)")
@@ -185,6 +190,12 @@ def _single_threaded_worker(worker_id: int) -> None:
     import cv2
     cv2.setNumThreads(1)
     torch.set_num_threads(1)
+
+
+def data_text(scenes: str, low_noise: float) -> str:
+    """The training data, as the weights' provenance records it."""
+    text = f"casstereo_core.data procedural scenes ({scenes})"
+    return text + (f", {low_noise:.0%} of the pairs at low sensor noise" if low_noise else "")
 
 
 def load_checkpoint(path: Path, recipe: Recipe) -> dict:
@@ -294,11 +305,13 @@ def run(args: argparse.Namespace) -> int:
         print(text, file=sys.stderr)
     workers = data_workers(args.workers, device)
     height, width = _crop(args.crop)
+    if not 0.0 <= args.low_noise <= 1.0:
+        raise ValueError(f"--low-noise {args.low_noise}: a share of the training pairs, between 0 and 1")
     preset: Preset = load_preset(args.preset)
     out = Path(args.out or f"runs/{preset.name}")
     recipe = Recipe(preset.name, args.batch * world, height, width, args.lr, args.weight_decay,
                     args.steps, args.warmup, args.clip, args.seed, args.augment, args.scenes,
-                    args.distribution_loss, args.single_modal, args.train_only)
+                    args.distribution_loss, args.single_modal, args.train_only, args.low_noise)
     ckpt_path = out / CHECKPOINT
     if not args.resume and ckpt_path.exists():
         raise CheckpointError(f"{ckpt_path} exists: pass --resume to continue it, or choose another --out")
@@ -334,7 +347,8 @@ def run(args: argparse.Namespace) -> int:
     train_mode(model, args.train_only)
 
     dataset = ProceduralStereoDataset(10 ** 9, height, width, preset.max_disparity, base_seed=args.seed,
-                                      config=SCENE_SETS[args.scenes], augment=args.augment)
+                                      config=SCENE_SETS[args.scenes], augment=args.augment,
+                                      low_noise=args.low_noise)
     remaining = max(0, args.steps - step)
     loader = DataLoader(dataset, batch_size=args.batch,
                         sampler=SeedRange(step * recipe.batch, remaining, args.batch, rank, world),
@@ -369,7 +383,7 @@ def run(args: argparse.Namespace) -> int:
                "epe": f"{avg['epe']:.3f}", "bad2": f"{avg['bad2']:.2f}", "val_epe": "", "val_bad2": ""}
         provenance = {"recipe": {**vars(recipe), "optimizer": "AdamW", "schedule": "warm-up + cosine",
                                  "loss": loss_text(preset, recipe),
-                                 "data": f"casstereo_core.data procedural scenes ({args.scenes})"},
+                                 "data": data_text(args.scenes, args.low_noise)},
                       "steps": step, "samples": step * recipe.batch, "train_minutes": round(minutes, 1),
                       "hardware": hardware(device), "precision": precision_text(precisions),
                       "weight_average": f"EMA, decay {ema.decay}" if ema else "none"}

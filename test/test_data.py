@@ -165,6 +165,23 @@ def test_camera_effects_are_deterministic_and_keep_format() -> None:
             np.testing.assert_array_equal(x, y)
 
 
+def test_low_noise_pairs_carry_less_sensor_noise() -> None:
+    """On a flat grey scene only the sensor noise makes pixels differ from their neighbours."""
+    flat = np.full((64, 64, 3), 128, np.uint8)
+
+    def roughness(low_noise: float) -> float:
+        total = 0.0
+        for seed in range(30):
+            _, right = training_effects(flat, flat, np.random.default_rng(seed), low_noise)
+            total += float(np.abs(np.diff(right.astype(np.float32), axis=1)).mean())
+        return total
+
+    assert roughness(1.0) < 0.5 * roughness(0.0)
+    quiet = camera_effects(flat, flat, np.random.default_rng(3), noise=0.25)[1].astype(np.float32)
+    loud = camera_effects(flat, flat, np.random.default_rng(3))[1].astype(np.float32)
+    assert 0.0 < np.abs(np.diff(quiet, axis=1)).mean() < np.abs(np.diff(loud, axis=1)).mean()
+
+
 def test_texture_bank_excludes_stereo_test_data() -> None:
     assert "stereo_motorcycle" in FORBIDDEN_PHOTOS
     assert "stereo_motorcycle" not in PHOTO_NAMES

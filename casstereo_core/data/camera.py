@@ -17,6 +17,7 @@ _LUMA = np.array([0.299, 0.587, 0.114], np.float32)
 # (several times cheaper than Generator.standard_normal; the quantisation is far below 1 grey level).
 _GAUSS_TABLE = ndtri((np.arange(256) + 0.5) / 256.0).astype(np.float32)
 _GAUSS_TABLE /= _GAUSS_TABLE.std()
+LOW_NOISE = 0.25  # a low-noise training pair's sensor noise (a well-lit, low-gain camera), times the usual
 _ERASER_REFERENCE_WIDTH = 960.0  # eraser sizes of 50-200 px are quoted for ~960 px wide images
 
 
@@ -51,10 +52,11 @@ def gaussian_noise(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarr
     return cv2.LUT(rng.integers(0, 256, size=shape, dtype=np.uint8), _GAUSS_TABLE)
 
 
-def _sensor_noise(image: np.ndarray, rng: np.random.Generator, max_sigma: float) -> np.ndarray:
-    """Add read noise (sigma up to max_sigma of full scale) plus signal-dependent shot noise. HxWx3 uint8."""
-    read = (rng.uniform(0.0, max_sigma) * 255.0) ** 2
-    shot = rng.uniform(0.0, 0.1)
+def _sensor_noise(image: np.ndarray, rng: np.random.Generator, max_sigma: float, scale: float) -> np.ndarray:
+    """Add read noise (sigma up to max_sigma of full scale) plus signal-dependent shot noise (variance
+    up to 0.1 grey level per grey level), both standard deviations times ``scale``. HxWx3 uint8."""
+    read = (rng.uniform(0.0, max_sigma) * scale * 255.0) ** 2
+    shot = rng.uniform(0.0, 0.1) * scale * scale
     grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
     sigma = cv2.sqrt(cv2.add(cv2.multiply(grey, shot, dtype=cv2.CV_32F), read))
     noise = cv2.multiply(gaussian_noise(rng, image.shape), cv2.merge([sigma, sigma, sigma]))
@@ -67,7 +69,7 @@ def _gamma_table(gamma: float) -> np.ndarray:
 
 
 def _one_camera(image: np.ndarray, rng: np.random.Generator, white: np.ndarray, exposure: float,
-                p_blur: float, max_blur: float, p_noise: float, max_noise: float) -> np.ndarray:
+                p_blur: float, max_blur: float, p_noise: float, max_noise: float, noise: float) -> np.ndarray:
     """Exposure, colour balance and vignetting (clipped like a sensor), blur, noise, gamma.
     HxWx3 uint8 in/out."""
     gain = white * rng.uniform(0.95, 1.05, 3) * exposure * 2.0 ** rng.uniform(-0.1, 0.1)
@@ -79,18 +81,19 @@ def _one_camera(image: np.ndarray, rng: np.random.Generator, white: np.ndarray, 
     if rng.random() < p_blur:
         out = _blur(out, rng, max_blur)
     if rng.random() < p_noise:
-        out = _sensor_noise(out, rng, max_noise)
+        out = _sensor_noise(out, rng, max_noise, noise)
     return cv2.LUT(out, _gamma_table(rng.uniform(0.85, 1.18)))
 
 
-def camera_effects(left: np.ndarray, right: np.ndarray, rng: np.random.Generator
+def camera_effects(left: np.ndarray, right: np.ndarray, rng: np.random.Generator, noise: float = 1.0
                    ) -> tuple[np.ndarray, np.ndarray]:
     """Realistic two-camera differences: shared exposure/white balance with per-view deviations,
-    vignetting, blur (right more often), noise (right more often), gamma. HxWx3 uint8 in/out."""
+    vignetting, blur (right more often), noise (right more often; ``noise`` scales its standard
+    deviation: 1 a robot camera's range, ~0.25 a well-lit, low-gain one), gamma. HxWx3 uint8 in/out."""
     exposure = float(2.0 ** rng.uniform(-0.4, 0.4))
     white = rng.uniform(0.88, 1.12, 3)
-    left = _one_camera(left, rng, white, exposure, p_blur=0.3, max_blur=1.0, p_noise=0.5, max_noise=0.012)
-    right = _one_camera(right, rng, white, exposure, p_blur=0.5, max_blur=1.3, p_noise=0.9, max_noise=0.02)
+    left = _one_camera(left, rng, white, exposure, p_blur=0.3, max_blur=1.0, p_noise=0.5, max_noise=0.012, noise=noise)
+    right = _one_camera(right, rng, white, exposure, p_blur=0.5, max_blur=1.3, p_noise=0.9, max_noise=0.02, noise=noise)
     return left, right
 
 
@@ -143,12 +146,15 @@ def _greyscale(image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), cv2.COLOR_GRAY2RGB)
 
 
-def training_effects(left: np.ndarray, right: np.ndarray, rng: np.random.Generator
+def training_effects(left: np.ndarray, right: np.ndarray, rng: np.random.Generator, low_noise: float = 0.0
                      ) -> tuple[np.ndarray, np.ndarray]:
     """Full training pipeline: misalignment, camera effects, independent colour jitter per view,
-    occasional grayscale for both views, right-view eraser patches (p 0.5). HxWx3 uint8 in/out."""
+    occasional grayscale for both views, right-view eraser patches (p 0.5). ``low_noise`` is the
+    chance of a pair with LOW_NOISE times the sensor noise (0 draws nothing, so that the random
+    stream of runs before the option stays the same). HxWx3 uint8 in/out."""
     right = misalign_right(right, rng)
-    left, right = camera_effects(left, right, rng)
+    noise = LOW_NOISE if low_noise > 0 and rng.random() < low_noise else 1.0
+    left, right = camera_effects(left, right, rng, noise)
     left, right = colour_jitter(left, rng), colour_jitter(right, rng)
     if rng.random() < 0.1:
         left, right = _greyscale(left), _greyscale(right)

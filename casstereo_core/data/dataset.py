@@ -14,13 +14,14 @@ _AUGMENT_STREAM = 1
 
 
 def render_pair(seed: int, height: int, width: int, max_disparity: float = 192.0,
-                config: SceneConfig | None = None, augment: bool = True) -> StereoSample:
-    """Render scene ``seed`` (HxW). ``augment`` adds camera effects and training augmentations;
-    the scene geometry and ground truth do not depend on it."""
+                config: SceneConfig | None = None, augment: bool = True, low_noise: float = 0.0) -> StereoSample:
+    """Render scene ``seed`` (HxW). ``augment`` adds camera effects and training augmentations
+    (``low_noise``: the chance of a pair with less sensor noise, see ``training_effects``);
+    the scene geometry and ground truth do not depend on them."""
     sample = render_scene(seed, height, width, max_disparity, config)
     if augment:
         sample.left, sample.right = training_effects(sample.left, sample.right,
-                                                     np.random.default_rng([int(seed), _AUGMENT_STREAM]))
+                                                     np.random.default_rng([int(seed), _AUGMENT_STREAM]), low_noise)
     return sample
 
 
@@ -33,7 +34,8 @@ class ProceduralStereoDataset(Dataset):
     """Map-style dataset: item i is the pair rendered from seed ``base_seed + i``."""
 
     def __init__(self, num_samples: int, height: int, width: int, max_disparity: float = 192.0,
-                 base_seed: int = 0, config: SceneConfig | None = None, augment: bool = True) -> None:
+                 base_seed: int = 0, config: SceneConfig | None = None, augment: bool = True,
+                 low_noise: float = 0.0) -> None:
         if num_samples < 0:
             raise ValueError(f"num_samples must be non-negative, got {num_samples}")
         if base_seed < 0 or base_seed + num_samples > HELDOUT_SEED_BASE:
@@ -46,6 +48,7 @@ class ProceduralStereoDataset(Dataset):
         self.base_seed = base_seed
         self.config = config or SceneConfig()
         self.augment = augment
+        self.low_noise = low_noise
 
     def __len__(self) -> int:
         return self.num_samples
@@ -58,7 +61,7 @@ class ProceduralStereoDataset(Dataset):
         if not 0 <= index < self.num_samples:
             raise IndexError(f"index {i} out of range for {self.num_samples} samples")
         sample = render_pair(self.base_seed + index, self.height, self.width, self.max_disparity,
-                             self.config, self.augment)
+                             self.config, self.augment, self.low_noise)
         return {
             "left": _to_chw(sample.left),
             "right": _to_chw(sample.right),
