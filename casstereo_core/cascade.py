@@ -14,7 +14,7 @@ from .hypotheses import (local_spread, residual_hypotheses, uniform_hypotheses, 
 from .presets import Preset, StageSpec
 from .refinement import DisparityRefinement
 from .regression import confidence, single_modal_soft_argmin, soft_argmin
-from .regularization import CostAggregation2D, CostRegularization
+from .regularization import CostAggregation2D, CostRegularization, VolumeFilter
 from .timing import Timer, untimed
 from .upsampling import ConvexUpsampler
 from .volumes import concatenation, groupwise_correlation, normalize_groups
@@ -61,6 +61,7 @@ class CascadeStage(nn.Module):
         else:
             self.regularization = CostRegularization(spec.volume_channels, spec.regularization_channels,
                                                      spec.hourglasses)
+        self.volume_filter = VolumeFilter(spec.volume_channels, spec.volume_filter) if spec.volume_filter else None
         self.upsampler = ConvexUpsampler(spec.channels, spec.stride)
 
     def window_taps(self, planes: torch.Tensor) -> int:
@@ -149,11 +150,12 @@ class CascadeStage(nn.Module):
         volume = self.cost_volume(left, right, planes, uniform)
         if spec.aggregation == "2d":
             scores = self.regularization(volume, left[0], all_heads)
+            if self.volume_filter is not None:
+                filtered = self.volume_filter(volume)
+                scores = [s + _along_planes(filtered, s.shape[1]) for s in scores]
         else:
             scores = self.regularization(volume, all_heads)
-        if scores[0].shape[1] != d:
-            scores = [F.interpolate(s.unsqueeze(1), size=(d, h, w), mode="trilinear",
-                                    align_corners=False).squeeze(1) for s in scores]
+        scores = [_along_planes(s, d) for s in scores]
         beyond = hypotheses > max_disparity
         scores = [s.masked_fill(beyond, float("-inf")) for s in scores]
         if spec.single_modal_radius and single_modal:
@@ -163,6 +165,14 @@ class CascadeStage(nn.Module):
         fulls = [self.upsampler(disp, left[0]) for disp, _ in results]
         disparity, probability = results[-1]
         return StageOutput(disparity, fulls[-1], probability, hypotheses, fulls[:-1], scores[-1])
+
+
+def _along_planes(scores: torch.Tensor, planes: int) -> torch.Tensor:
+    """Scores B x D' x h x w interpolated along D to B x planes x h x w (unchanged if D' = planes)."""
+    b, d, h, w = scores.shape
+    if d == planes:
+        return scores
+    return F.interpolate(scores.unsqueeze(1), size=(planes, h, w), mode="trilinear", align_corners=False).squeeze(1)
 
 
 class CascadeStereo(nn.Module):

@@ -41,6 +41,10 @@ class StageSpec:
       window sits on one surface instead of between them; 0: over all planes. An inference
       setting: training regresses over all planes whatever it is, unless asked to use it
       (``casstereo train --single-modal``).
+    volume_filter: channels of a 3D filter over a 2D-aggregation stage's volume (two 3D
+      convolutions, a residual pair, one hourglass, a scoring head that starts at zero) whose
+      scores add to the 2D heads': shift-equivariant matching along D beside the 2D context;
+      0: none.
     """
 
     stride: int
@@ -56,6 +60,7 @@ class StageSpec:
     aggregation: str = "3d"
     correlation: str = "dot"
     single_modal_radius: int = 0
+    volume_filter: int = 0
 
     @property
     def upsample_planes(self) -> int:
@@ -127,6 +132,25 @@ class Preset:
         return dataclasses.replace(self.over_all_planes(), name="", description="", refinement=None,
                                    loss_weights=())
 
+    def additions_over(self, saved: Preset) -> list[str] | None:
+        """Module prefixes of the optional parts (refinement, stages' volume filters) this
+        preset has and ``saved`` lacks, when ``saved`` is this network with only those left
+        out (its weights start this preset, those parts untrained); None when it differs in
+        anything else."""
+        if len(saved.stages) != len(self.stages):
+            return None
+        if saved.refinement is not None and saved.refinement != self.refinement:
+            return None
+        fresh = ["refinement."] if self.refinement is not None and saved.refinement is None else []
+        stages = []
+        for k, (mine, theirs) in enumerate(zip(self.stages, saved.stages)):
+            if mine.volume_filter and not theirs.volume_filter:
+                mine = dataclasses.replace(mine, volume_filter=0)
+                fresh.append(f"stages.{k}.volume_filter.")
+            stages.append(mine)
+        same = dataclasses.replace(self.cascade(), stages=tuple(stages)).over_all_planes() == saved.cascade()
+        return fresh if same else None
+
 
 _STAGE_TYPES: dict[str, type] = {f.name: f.type for f in dataclasses.fields(StageSpec)}
 _STAGE_REQUIRED = [f.name for f in dataclasses.fields(StageSpec) if f.default is dataclasses.MISSING]
@@ -170,7 +194,7 @@ def _parse_stage(source: str, k: int, raw: Any) -> StageSpec:
     for key in ("stride", "planes", "volume_planes", "channels", "regularization_channels"):
         if getattr(stage, key) <= 0:
             raise PresetError(f"{where}.{key}: must be positive, got {getattr(stage, key)}")
-    for key in ("groups", "concat", "hourglasses", "single_modal_radius"):
+    for key in ("groups", "concat", "hourglasses", "single_modal_radius", "volume_filter"):
         if getattr(stage, key) < 0:
             raise PresetError(f"{where}.{key}: must be >= 0, got {getattr(stage, key)}")
     if stage.interval <= 0:
@@ -179,6 +203,11 @@ def _parse_stage(source: str, k: int, raw: Any) -> StageSpec:
         raise PresetError(f"{where}.planes: {stage.planes} is not a multiple of volume_planes {stage.volume_planes}")
     if stage.hourglasses and stage.aggregation == "3d" and stage.volume_planes % 4:
         raise PresetError(f"{where}.volume_planes: must be a multiple of 4 with hourglasses, got {stage.volume_planes}")
+    if stage.volume_filter and stage.aggregation != "2d":
+        raise PresetError(f"{where}.volume_filter: only a 2d-aggregation stage has one, this stage is 3d")
+    if stage.volume_filter and stage.volume_planes % 4:
+        raise PresetError(f"{where}.volume_planes: must be a multiple of 4 with a volume_filter, "
+                          f"got {stage.volume_planes}")
     if stage.groups and stage.channels % stage.groups:
         raise PresetError(f"{where}.groups: {stage.channels} channels do not split into {stage.groups} groups")
     if stage.volume_channels == 0:

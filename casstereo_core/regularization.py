@@ -112,6 +112,21 @@ class CostRegularization(nn.Module):
         return [score.squeeze(1) for score in scored_heads(x, self.hourglasses, self.heads, all_heads)]
 
 
+class VolumeFilter(nn.Module):
+    """3D regularisation of a 2D-aggregation stage's volume, one hourglass, whose scores add to
+    the 2D heads' (``StageSpec.volume_filter``). Its head's last convolution starts at zero,
+    so the filter joins trained 2D weights without changing their output."""
+
+    def __init__(self, in_channels: int, channels: int) -> None:
+        super().__init__()
+        self.regularization = CostRegularization(in_channels, channels, 1)
+        nn.init.zeros_(self.regularization.heads[0][-1].weight)
+
+    def forward(self, volume: torch.Tensor) -> torch.Tensor:
+        """volume: B x Cin x Dv x H x W -> scores B x Dv x H x W."""
+        return self.regularization(volume)[-1]
+
+
 class Hourglass2D(nn.Module):
     """2D encoder-decoder (two stride-2 levels) over H, W with disparity in the channels."""
 

@@ -119,9 +119,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--single-modal", action="store_true",
                         help="train with the preset's single-modal regression, as inference runs "
                              "(default: training regresses over all planes)")
-    parser.add_argument("--train-only", default="", choices=["", "refinement"],
-                        help="train only this module of the network, the rest frozen as --init gives it "
-                             "(refinement: a preset's refinement added to trained cascade weights)")
+    parser.add_argument("--train-only", default="", choices=["", "refinement", "volume_filter"],
+                        help="train only these modules of the network, the rest frozen as --init gives it "
+                             "(a preset's refinement or its stages' volume filters added to trained "
+                             "cascade weights)")
     parser.add_argument("--device", default="auto")
     parser.add_argument("--precision", default="fp32", choices=["fp32", "bf16"],
                         help="bf16: the network's forward pass under bf16 autocast, weights, loss and "
@@ -145,15 +146,29 @@ def channels_last_2d(model: CascadeStereo) -> CascadeStereo:
     return model
 
 
+def trained_modules(model: CascadeStereo, train_only: str) -> list[str]:
+    """Qualified names of the modules ``--train-only`` trains: all called ``train_only``
+    (the refinement, or every stage's volume filter); none without it."""
+    if not train_only:
+        return []
+    names = [name for name, _ in model.named_modules() if name.rsplit(".", 1)[-1] == train_only]
+    if not names:
+        raise ValueError(f"--train-only {train_only}: preset {model.preset.name} has no {train_only}")
+    return names
+
+
+def _inside(name: str, modules: list[str]) -> bool:
+    return any(name == m or name.startswith(m + ".") for m in modules)
+
+
 def trainable(model: CascadeStereo, train_only: str) -> list[torch.nn.Parameter]:
-    """The parameters to optimise: all, or only module ``train_only``'s; the others stop
-    taking gradients."""
+    """The parameters to optimise: all, or only those of the modules ``train_only`` names;
+    the others stop taking gradients."""
     if not train_only:
         return list(model.parameters())
-    if getattr(model, train_only, None) is None:
-        raise ValueError(f"--train-only {train_only}: preset {model.preset.name} has no {train_only}")
+    modules = trained_modules(model, train_only)
     for name, parameter in model.named_parameters():
-        parameter.requires_grad_(name.startswith(train_only + "."))
+        parameter.requires_grad_(_inside(name, modules))
     return [p for p in model.parameters() if p.requires_grad]
 
 
@@ -161,9 +176,12 @@ def train_mode(model: CascadeStereo, train_only: str) -> None:
     """Training mode, except for the modules ``train_only`` freezes: their batch norms keep
     normalising with the statistics they were trained with."""
     model.train()
-    for name, child in model.named_children():
-        if train_only and name != train_only:
-            child.eval()
+    modules = trained_modules(model, train_only)
+    if not modules:
+        return
+    for name, module in model.named_modules():
+        if name and not _inside(name, modules):
+            module.training = False
 
 
 def _crop(text: str) -> tuple[int, int]:
@@ -219,18 +237,20 @@ def load_checkpoint(path: Path, recipe: Recipe) -> dict:
 
 
 def init_from(model: CascadeStereo, path: Path, preset: Preset) -> tuple[list[dict], bool]:
-    """Load weights into a new run's model: weights of the same network, or of a preset with
-    the same cascade and no refinement when the run's preset adds one. Returns the training
+    """Load weights into a new run's model: weights of the same network, or of one without
+    some of the run's optional parts (``Preset.additions_over``), which start untrained. Returns the training
     history they carry (earlier runs first, that file's own run last) and whether a module
     starts untrained."""
     tensors, saved, metadata = read_weights(path)
-    fresh = ""
+    fresh: list[str] = []
     if not saved.same_network(preset):
-        if saved.refinement is not None or preset.refinement is None or saved.cascade() != preset.cascade():
+        fresh = preset.additions_over(saved) or []
+        if not fresh:
             raise CheckpointError(f"--init {path} holds preset {saved.name!r} that differs from the run's {preset.name!r}")
-        fresh = "refinement."
-        print(f"--init {path}: preset {saved.name!r} has the run's cascade; the refinement starts untrained")
-    load_into(model, tensors, str(path), fresh)
+        parts = ", ".join("the " + prefix.rstrip(".") for prefix in fresh)
+        verb = "starts" if len(fresh) == 1 else "start"
+        print(f"--init {path}: preset {saved.name!r} has the run's cascade; {parts} {verb} untrained")
+    load_into(model, tensors, str(path), tuple(fresh))
     run: dict = {"weights": str(path), "hardware": metadata.get("hardware", "unknown"), "train_minutes": 0.0}
     run.update({key: json.loads(metadata[key]) for key in ("recipe", "steps", "train_minutes") if key in metadata})
     return [*json.loads(metadata.get("history", "[]")), run], bool(fresh)

@@ -83,12 +83,13 @@ def runnable_preset(spec: Preset, path: str | Path) -> Preset:
     return bundled
 
 
-def load_into(model: torch.nn.Module, tensors: dict[str, torch.Tensor], source: str, fresh: str = "") -> None:
-    """Copy tensors into the model after checking every name and shape; with ``fresh`` (a
-    module prefix such as "refinement."), that module's tensors may be absent and keep their
-    initial values."""
+def load_into(model: torch.nn.Module, tensors: dict[str, torch.Tensor], source: str,
+              fresh: tuple[str, ...] = ()) -> None:
+    """Copy tensors into the model after checking every name and shape; the tensors of modules
+    under ``fresh`` prefixes (such as "refinement.") may be absent and keep their initial
+    values."""
     expected = model.state_dict()
-    missing = sorted(k for k in set(expected) - set(tensors) if not (fresh and k.startswith(fresh)))
+    missing = sorted(k for k in set(expected) - set(tensors) if not k.startswith(fresh))
     unexpected = sorted(set(tensors) - set(expected))
     if missing:
         raise WeightsError(f"{source}: missing tensor {missing[0]!r} ({len(missing)} missing in all)")

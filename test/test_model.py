@@ -55,6 +55,9 @@ def test_gradients_reach_every_parameter(name, precision):
     gt = torch.full((2, 1, 2 * m, 4 * m), 3.0)
     if model.refinement is not None:  # its head starts at zero, which stops the gradient before it
         torch.nn.init.normal_(model.refinement.head.weight, std=0.1)
+    for stage in model.stages:  # so does a volume filter's
+        if stage.volume_filter is not None:
+            torch.nn.init.normal_(stage.volume_filter.regularization.heads[0][-1].weight, std=0.1)
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
         out = model(left, right, max_disparity=2.0 * m, all_heads=True)
     assert out.disparity.dtype == torch.float32
@@ -319,7 +322,7 @@ def test_refinement_starts_as_the_identity_and_trains_alone():
     torch.manual_seed(0)
     cascade = build_model(load_preset("light_cas")).eval()
     model = build_model(load_preset("light_cas_refine"))
-    load_into(model, cascade.state_dict(), "cascade", fresh="refinement.")
+    load_into(model, cascade.state_dict(), "cascade", fresh=("refinement.",))
     sample = heldout_set(1, 64, 128, 192.0)[0]
     left, right = (to_tensor(v, torch.device("cpu")) for v in (sample.left, sample.right))
     gt = torch.from_numpy(np.asarray(sample.disparity, np.float32))[None, None]
@@ -340,4 +343,39 @@ def test_refinement_starts_as_the_identity_and_trains_alone():
         losses.append(loss.item())
     assert losses[-1] < losses[0] and (refined - unrefined).abs().mean() > change.abs().mean()
     assert refined.min() >= 0
+    assert all(torch.equal(v, model.state_dict()[k]) for k, v in frozen.items())
+
+
+def test_volume_filter_starts_at_zero_and_trains_alone():
+    """Added to cascade weights, an untrained volume filter leaves the disparity exactly as it
+    was; trained alone on one pair its stage's loss falls, it no longer scores zero, and the
+    cascade's parameters do not move."""
+    from casstereo_core.data import heldout_set
+    from casstereo_core.estimator import to_tensor
+    from casstereo_core.train import trainable, train_mode
+    from casstereo_core.weights import load_into
+    torch.manual_seed(0)
+    cascade = build_model(load_preset("light_cas")).eval()
+    model = build_model(load_preset("light_cas_hybrid"))
+    load_into(model, cascade.state_dict(), "cascade", fresh=("stages.1.volume_filter.",))
+    sample = heldout_set(1, 64, 128, 192.0)[0]
+    left, right = (to_tensor(v, torch.device("cpu")) for v in (sample.left, sample.right))
+    gt = torch.from_numpy(np.asarray(sample.disparity, np.float32))[None, None]
+    with torch.no_grad():
+        assert torch.equal(model.eval()(left, right).disparity, cascade(left, right).disparity)
+    frozen = {k: v.clone() for k, v in model.state_dict().items() if ".volume_filter." not in k}
+    optimizer = torch.optim.Adam(trainable(model, "volume_filter"), lr=3e-3)
+    train_mode(model, "volume_filter")
+    assert model.stages[1].volume_filter.training and not model.stages[1].regularization.training
+    losses = []
+    for _ in range(15):
+        out = model(left, right, all_heads=True)
+        valid = torch.isfinite(gt) & (gt > 0)
+        loss = torch.nn.functional.smooth_l1_loss(out.stages[1].full[valid], gt[valid])
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+    volume = torch.randn(1, 8, 16, 8, 16)
+    assert losses[-1] < losses[0] and model.stages[1].volume_filter(volume).abs().max() > 0
     assert all(torch.equal(v, model.state_dict()[k]) for k, v in frozen.items())

@@ -46,6 +46,10 @@ def test_unknown_preset_lists_choices():
     (lambda p: p["stages"][0].update(groups=0, concat=4, correlation="cosine"), r"cosine needs group-wise"),
     (lambda p: p["stages"][0].update(aggregation="1d"), r"stages\[0\]\.aggregation: expected one of 3d, 2d"),
     (lambda p: p["stages"][0].update(single_modal_radius=-1), r"stages\[0\]\.single_modal_radius: must be >= 0"),
+    (lambda p: p["stages"][0].update(volume_filter=8), r"stages\[0\]\.volume_filter: only a 2d-aggregation stage"),
+    (lambda p: p["stages"][0].update(volume_filter=-1), r"stages\[0\]\.volume_filter: must be >= 0"),
+    (lambda p: p["stages"][0].update(aggregation="2d", volume_filter=8, volume_planes=6, planes=48),
+     r"stages\[0\]\.volume_planes: must be a multiple of 4 with a volume_filter"),
     (lambda p: p.update(refinement=[16]), r"refinement: expected a mapping"),
     (lambda p: p.update(refinement={"channels": 16}), r"refinement\.dilations: missing"),
     (lambda p: p.update(refinement={"channels": 0, "dilations": [1]}), r"refinement\.channels: must be positive"),
@@ -78,6 +82,17 @@ def test_refinement_is_part_of_the_network_and_survives_json():
     assert not refined.same_network(light) and refined.cascade() == light.cascade()
     assert preset_from_json(refined.to_json(), "x") == refined
     assert "refinement" not in light.to_dict() and preset_from_json(light.to_json(), "x") == light
+
+
+def test_added_parts_are_named_by_their_modules():
+    """Weights of light_cas start light_cas_refine or light_cas_hybrid (their added parts
+    untrained); no other pairing passes."""
+    light, refined, hybrid = (load_preset(n) for n in ("light_cas", "light_cas_refine", "light_cas_hybrid"))
+    assert hybrid.stages[1].volume_filter == 8 and not hybrid.same_network(light)
+    assert hybrid.additions_over(light) == ["stages.1.volume_filter."]
+    assert refined.additions_over(light) == ["refinement."] and light.additions_over(light) == []
+    assert light.additions_over(hybrid) is None and light.additions_over(refined) is None
+    assert hybrid.additions_over(refined) is None and load_preset("gwcnet_cas").additions_over(light) is None
 
 
 def test_base_extends_another_preset_and_names_its_problems():

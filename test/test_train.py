@@ -141,6 +141,18 @@ def test_a_refinement_is_added_to_trained_weights_and_trained_alone(tmp_path, ca
     assert "holds preset 'light_cas_refine' that differs from the run's 'light_cas'" in capsys.readouterr().err
 
 
+def test_a_volume_filter_is_added_to_trained_weights_and_trained_alone(tmp_path, capsys):
+    assert _train(tmp_path / "a", "--stop-after", "1") == 0
+    first = tmp_path / "a" / "model.safetensors"
+    assert _train(tmp_path / "b", "--preset", "light_cas_hybrid", "--init", str(first),
+                  "--train-only", "volume_filter", "--stop-after", "2") == 0
+    assert "the stages.1.volume_filter starts untrained" in capsys.readouterr().out
+    a, b = load_file(str(first)), load_file(str(tmp_path / "b" / "model.safetensors"))
+    assert all(torch.equal(a[k], b[k]) for k in a) and any(".volume_filter." in k for k in b)
+    assert _train(tmp_path / "c", "--train-only", "volume_filter", "--stop-after", "0") == 2
+    assert "--train-only volume_filter: preset light_cas has no volume_filter" in capsys.readouterr().err
+
+
 def test_precision_can_change_on_resume_and_is_recorded(tmp_path, capsys):
     from casstereo_core.estimator import bf16_is_native
     from casstereo_core.weights import read_weights
