@@ -217,7 +217,9 @@ class StereoEstimator:
         disparity = stages[-1]
         if propagation:
             with timer("propagation"):
-                disparity = propagate(np.nan_to_num(disparity), left, right)[0]
+                finite = np.isfinite(disparity)
+                propagated = propagate(np.where(finite, disparity, 0.0), left, right)[0]
+                disparity = np.where(finite, propagated, np.nan).astype(np.float32)
         timings = dict(timer.ms)
         timings["total"] = 1000.0 * (time.perf_counter() - start)
         return StereoOutput(disparity=disparity, confidence=np.clip(np.nan_to_num(maps[0]), 0.0, 1.0),

@@ -2,6 +2,7 @@
 constructed fattened edge, and its place in predict, eval, bench and the node's parameters."""
 import numpy as np
 import pytest
+import torch
 
 from casstereo_core import StereoEstimator
 from casstereo_core.propagation import CENSUS_RADIUS, census, grey, matching_cost, propagate
@@ -82,6 +83,9 @@ def test_predict_applies_it_after_the_network_and_times_it():
     np.testing.assert_array_equal(propagated.disparity, expected)
     mono = estimator.predict(left[..., 0], right[..., 0], propagation=True)
     assert mono.disparity.shape == (H, W) and np.isfinite(mono.disparity).all()
+    with torch.no_grad():  # a network that gives no finite disparity: the propagation invents none
+        estimator.model.stages[-1].regularization.heads[0].weight.fill_(float("nan"))
+    assert np.isnan(estimator.predict(left, right, propagation=True).disparity).all()
 
 
 def test_bench_and_eval_methods_take_it():
