@@ -119,10 +119,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--single-modal", action="store_true",
                         help="train with the preset's single-modal regression, as inference runs "
                              "(default: training regresses over all planes)")
-    parser.add_argument("--train-only", default="", choices=["", "refinement", "volume_filter"],
-                        help="train only these modules of the network, the rest frozen as --init gives it "
-                             "(a preset's refinement or its stages' volume filters added to trained "
-                             "cascade weights)")
+    parser.add_argument("--train-only", default="",
+                        help="train only these modules of the network, the rest frozen as --init gives it: "
+                             "refinement, volume_filter (every stage's) or a module's qualified name "
+                             "such as stages.2 (the third stage)")
     parser.add_argument("--device", default="auto")
     parser.add_argument("--precision", default="fp32", choices=["fp32", "bf16"],
                         help="bf16: the network's forward pass under bf16 autocast, weights, loss and "
@@ -147,11 +147,13 @@ def channels_last_2d(model: CascadeStereo) -> CascadeStereo:
 
 
 def trained_modules(model: CascadeStereo, train_only: str) -> list[str]:
-    """Qualified names of the modules ``--train-only`` trains: all called ``train_only``
-    (the refinement, or every stage's volume filter); none without it."""
+    """Qualified names of the modules ``--train-only`` trains: the one of that qualified name
+    (e.g. "stages.2") or all called ``train_only`` (the refinement, every stage's volume
+    filter); none without it."""
     if not train_only:
         return []
-    names = [name for name, _ in model.named_modules() if name.rsplit(".", 1)[-1] == train_only]
+    names = [name for name, _ in model.named_modules()
+             if name == train_only or (not train_only.isdigit() and name.rsplit(".", 1)[-1] == train_only)]
     if not names:
         raise ValueError(f"--train-only {train_only}: preset {model.preset.name} has no {train_only}")
     return names
@@ -238,18 +240,23 @@ def load_checkpoint(path: Path, recipe: Recipe) -> dict:
 
 def init_from(model: CascadeStereo, path: Path, preset: Preset) -> tuple[list[dict], bool]:
     """Load weights into a new run's model: weights of the same network, or of one without
-    some of the run's optional parts (``Preset.additions_over``), which start untrained. Returns the training
+    some of the run's optional parts, which start untrained, or with other settings that hold
+    no weights (``Preset.init_changes``). Returns the training
     history they carry (earlier runs first, that file's own run last) and whether a module
     starts untrained."""
     tensors, saved, metadata = read_weights(path)
     fresh: list[str] = []
     if not saved.same_network(preset):
-        fresh = preset.additions_over(saved) or []
-        if not fresh:
+        fresh, changed = preset.init_changes(saved) or ([], [])
+        if not fresh and not changed:
             raise CheckpointError(f"--init {path} holds preset {saved.name!r} that differs from the run's {preset.name!r}")
-        parts = ", ".join("the " + prefix.rstrip(".") for prefix in fresh)
-        verb = "starts" if len(fresh) == 1 else "start"
-        print(f"--init {path}: preset {saved.name!r} has the run's cascade; {parts} {verb} untrained")
+        if fresh:
+            parts = ", ".join("the " + prefix.rstrip(".") for prefix in fresh)
+            verb = "starts" if len(fresh) == 1 else "start"
+            print(f"--init {path}: preset {saved.name!r} has the run's cascade; {parts} {verb} untrained")
+        if changed:
+            print(f"--init {path}: preset {saved.name!r} differs from the run's in settings that hold no "
+                  f"weights ({', '.join(changed)}); its weights load as they are")
     load_into(model, tensors, str(path), tuple(fresh))
     run: dict = {"weights": str(path), "hardware": metadata.get("hardware", "unknown"), "train_minutes": 0.0}
     run.update({key: json.loads(metadata[key]) for key in ("recipe", "steps", "train_minutes") if key in metadata})
