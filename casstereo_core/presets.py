@@ -132,32 +132,24 @@ class Preset:
         return dataclasses.replace(self.over_all_planes(), name="", description="", refinement=None,
                                    loss_weights=())
 
-    def init_changes(self, saved: Preset) -> tuple[list[str], list[str]] | None:
-        """How weights of ``saved`` start this preset (``casstereo train --init``): the module
-        prefixes of optional parts (refinement, stages' volume filters) this preset has and
-        ``saved`` lacks, which start untrained, and the stage settings that hold no weights
-        (``WEIGHTLESS``) in which the two differ, e.g. "stages[2].spread"; None when the
-        networks differ in anything else."""
+    def additions_over(self, saved: Preset) -> list[str] | None:
+        """Module prefixes of the optional parts (refinement, stages' volume filters) this
+        preset has and ``saved`` lacks, when ``saved`` is this network with only those left
+        out (its weights start this preset, those parts untrained); None when it differs in
+        anything else."""
         if len(saved.stages) != len(self.stages):
             return None
         if saved.refinement is not None and saved.refinement != self.refinement:
             return None
         fresh = ["refinement."] if self.refinement is not None and saved.refinement is None else []
-        changed, stages = [], []
+        stages = []
         for k, (mine, theirs) in enumerate(zip(self.stages, saved.stages)):
             if mine.volume_filter and not theirs.volume_filter:
                 mine = dataclasses.replace(mine, volume_filter=0)
                 fresh.append(f"stages.{k}.volume_filter.")
-            for key in WEIGHTLESS:
-                if getattr(mine, key) != getattr(theirs, key):
-                    mine = dataclasses.replace(mine, **{key: getattr(theirs, key)})
-                    changed.append(f"stages[{k}].{key}")
             stages.append(mine)
         same = dataclasses.replace(self.cascade(), stages=tuple(stages)).over_all_planes() == saved.cascade()
-        return (fresh, changed) if same else None
-
-
-WEIGHTLESS = ("spread",)  # stage settings that change no tensor's name or shape
+        return fresh if same else None
 
 
 _STAGE_TYPES: dict[str, type] = {f.name: f.type for f in dataclasses.fields(StageSpec)}

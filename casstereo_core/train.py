@@ -240,23 +240,18 @@ def load_checkpoint(path: Path, recipe: Recipe) -> dict:
 
 def init_from(model: CascadeStereo, path: Path, preset: Preset) -> tuple[list[dict], bool]:
     """Load weights into a new run's model: weights of the same network, or of one without
-    some of the run's optional parts, which start untrained, or with other settings that hold
-    no weights (``Preset.init_changes``). Returns the training
+    some of the run's optional parts (``Preset.additions_over``), which start untrained. Returns the training
     history they carry (earlier runs first, that file's own run last) and whether a module
     starts untrained."""
     tensors, saved, metadata = read_weights(path)
     fresh: list[str] = []
     if not saved.same_network(preset):
-        fresh, changed = preset.init_changes(saved) or ([], [])
-        if not fresh and not changed:
+        fresh = preset.additions_over(saved) or []
+        if not fresh:
             raise CheckpointError(f"--init {path} holds preset {saved.name!r} that differs from the run's {preset.name!r}")
-        if fresh:
-            parts = ", ".join("the " + prefix.rstrip(".") for prefix in fresh)
-            verb = "starts" if len(fresh) == 1 else "start"
-            print(f"--init {path}: preset {saved.name!r} has the run's cascade; {parts} {verb} untrained")
-        if changed:
-            print(f"--init {path}: preset {saved.name!r} differs from the run's in settings that hold no "
-                  f"weights ({', '.join(changed)}); its weights load as they are")
+        parts = ", ".join("the " + prefix.rstrip(".") for prefix in fresh)
+        verb = "starts" if len(fresh) == 1 else "start"
+        print(f"--init {path}: preset {saved.name!r} has the run's cascade; {parts} {verb} untrained")
     load_into(model, tensors, str(path), tuple(fresh))
     run: dict = {"weights": str(path), "hardware": metadata.get("hardware", "unknown"), "train_minutes": 0.0}
     run.update({key: json.loads(metadata[key]) for key in ("recipe", "steps", "train_minutes") if key in metadata})

@@ -84,21 +84,18 @@ def test_refinement_is_part_of_the_network_and_survives_json():
     assert "refinement" not in light.to_dict() and preset_from_json(light.to_json(), "x") == light
 
 
-def test_init_changes_name_added_parts_and_weightless_settings():
+def test_added_parts_are_named_by_their_modules():
     """Weights of light_cas start light_cas_refine or light_cas_hybrid (their added parts
-    untrained) and a light_cas whose stages differ only in settings that hold no weights; no
-    other pairing passes."""
+    untrained); no other pairing passes."""
     import dataclasses
     light, refined, hybrid = (load_preset(n) for n in ("light_cas", "light_cas_refine", "light_cas_hybrid"))
     assert hybrid.stages[1].volume_filter == 8 and not hybrid.same_network(light)
-    assert hybrid.init_changes(light) == (["stages.1.volume_filter."], [])
-    assert refined.init_changes(light) == (["refinement."], []) and light.init_changes(light) == ([], [])
-    assert light.init_changes(hybrid) is None and light.init_changes(refined) is None
-    assert hybrid.init_changes(refined) is None and load_preset("gwcnet_cas").init_changes(light) is None
-    spread = dataclasses.replace(light, stages=(*light.stages[:2], dataclasses.replace(light.stages[2], spread=True)))
-    assert spread.init_changes(light) == ([], ["stages[2].spread"])
-    wider = dataclasses.replace(light, stages=(*light.stages[:2], dataclasses.replace(light.stages[2], planes=16)))
-    assert wider.init_changes(light) is None
+    assert hybrid.additions_over(light) == ["stages.1.volume_filter."]
+    assert refined.additions_over(light) == ["refinement."] and light.additions_over(light) == []
+    assert light.additions_over(hybrid) is None and light.additions_over(refined) is None
+    assert hybrid.additions_over(refined) is None and load_preset("gwcnet_cas").additions_over(light) is None
+    wider = dataclasses.replace(hybrid, stages=(*hybrid.stages[:2], dataclasses.replace(hybrid.stages[2], planes=16)))
+    assert wider.additions_over(light) is None
 
 
 def test_base_extends_another_preset_and_names_its_problems():

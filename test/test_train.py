@@ -153,13 +153,11 @@ def test_a_volume_filter_is_added_to_trained_weights_and_trained_alone(tmp_path,
     assert "--train-only volume_filter: preset light_cas has no volume_filter" in capsys.readouterr().err
 
 
-def test_one_stage_trains_alone_from_weights_of_another_window_rule(tmp_path, capsys):
-    """light_cas weights start light_cas_spread (its last stage's window also widens by the
-    local spread, a setting that holds no weights); --train-only stages.2 moves that stage alone."""
+def test_one_stage_trains_alone(tmp_path, capsys):
+    """--train-only stages.2 (a module's qualified name) moves the third stage alone."""
     assert _train(tmp_path / "a", "--stop-after", "1") == 0
-    assert _train(tmp_path / "b", "--preset", "light_cas_spread", "--init", str(tmp_path / "a" / "model.safetensors"),
+    assert _train(tmp_path / "b", "--init", str(tmp_path / "a" / "model.safetensors"),
                   "--train-only", "stages.2", "--stop-after", "2") == 0
-    assert "settings that hold no weights (stages[2].spread); its weights load as they are" in capsys.readouterr().out
     a = load_file(str(tmp_path / "a" / "model.safetensors"))
     b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)["model"]
     assert all(torch.equal(a[k], b[k]) for k in a if not k.startswith("stages.2."))
