@@ -9,7 +9,8 @@
 # the shipped weights' (phases 5-6 of training/light_cas/RECIPE): --distribution-loss 0.5 and
 # --single-modal.
 # PRESET=light_cas_refine trains the cascade and a refinement together, the refinement from
-# untrained (the CPU runs trained it alone on the frozen cascade, which did not help).
+# untrained (the CPU runs trained it alone on the frozen cascade, which did not help);
+# PRESET=light_cas_hybrid the cascade and the 1/4 stage's 3D volume filter together, the same way.
 # Usage there: MINUTES=8 bash scripts/device_train.sh
 set -euo pipefail
 export PYTHONUNBUFFERED=1 PYTHONPATH="$PWD"

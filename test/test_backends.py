@@ -151,3 +151,23 @@ def test_a_refinement_exports_and_matches_torch(pair):
     model.refinement = None
     unrefined = StereoEstimator(model, trained=True).predict(*pair).disparity
     assert np.nanmean(np.abs(unrefined - expected.disparity)) > 4 * PARITY_PX
+
+
+def test_a_volume_filter_exports_and_matches_torch(pair):
+    """onnxruntime runs a preset with a 3D volume filter beside a 2D stage (its head perturbed
+    so that it moves the disparity) as PyTorch does."""
+    from casstereo_core.cascade import build_model
+    from casstereo_core.presets import load_preset
+    torch.manual_seed(0)
+    model = build_model(load_preset("light_cas_hybrid")).eval()
+    filter_head = model.stages[1].volume_filter.regularization.heads[0][-1].weight
+    torch.nn.init.normal_(filter_head, std=1.0)
+    expected = StereoEstimator(model, trained=True).predict(*pair)
+    out = StereoEstimator(model, trained=True, backend="onnxruntime").predict(*pair)
+    both = np.isfinite(out.disparity) & np.isfinite(expected.disparity)
+    assert both.mean() > 0.99
+    assert np.abs(out.disparity - expected.disparity)[both].mean() < PARITY_PX
+    with torch.no_grad():
+        filter_head.zero_()
+    unfiltered = StereoEstimator(model, trained=True).predict(*pair).disparity
+    assert np.nanmean(np.abs(unfiltered - expected.disparity)) > 4 * PARITY_PX
