@@ -240,9 +240,9 @@ def load_checkpoint(path: Path, recipe: Recipe) -> dict:
 
 def init_from(model: CascadeStereo, path: Path, preset: Preset) -> tuple[list[dict], bool]:
     """Load weights into a new run's model: weights of the same network, or of one without
-    some of the run's optional parts (``Preset.additions_over``), which start untrained. Returns the training
-    history they carry (earlier runs first, that file's own run last) and whether a module
-    starts untrained."""
+    some of the run's optional parts (``Preset.additions_over``), which start untrained.
+    Returns the training history they carry (earlier runs first, that file's own run last)
+    and whether a module starts untrained."""
     tensors, saved, metadata = read_weights(path)
     fresh: list[str] = []
     if not saved.same_network(preset):

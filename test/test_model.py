@@ -311,21 +311,29 @@ def test_single_modal_radius_script_scores_each_variant_and_marks_the_presets():
     assert bad.returncode == 2 and bad.stderr.strip() == "error: each --radii entry needs 3 radii >= 0"
 
 
+def _added_to_cascade(preset: str, fresh: str):
+    """A random light_cas network (eval mode), the preset built on its weights with the part
+    under ``fresh`` untrained, and one small held-out pair: left, right B x 3 x H x W and its
+    ground truth B x 1 x H x W."""
+    from casstereo_core.data import heldout_set
+    from casstereo_core.estimator import to_tensor
+    from casstereo_core.weights import load_into
+    torch.manual_seed(0)
+    cascade = build_model(load_preset("light_cas")).eval()
+    model = build_model(load_preset(preset))
+    load_into(model, cascade.state_dict(), "cascade", fresh=(fresh,))
+    sample = heldout_set(1, 64, 128, 192.0)[0]
+    left, right = (to_tensor(v, torch.device("cpu")) for v in (sample.left, sample.right))
+    gt = torch.from_numpy(np.asarray(sample.disparity, np.float32))[None, None]
+    return cascade, model, (left, right, gt)
+
+
 def test_refinement_starts_as_the_identity_and_trains_alone():
     """Added to cascade weights, an untrained refinement all but returns the cascade's
     disparity (its gate starts almost shut); the unrefined disparity is a training head;
     trained alone on one pair its loss falls and the cascade's parameters do not move."""
-    from casstereo_core.data import heldout_set
-    from casstereo_core.estimator import to_tensor
     from casstereo_core.train import trainable, train_mode
-    from casstereo_core.weights import load_into
-    torch.manual_seed(0)
-    cascade = build_model(load_preset("light_cas")).eval()
-    model = build_model(load_preset("light_cas_refine"))
-    load_into(model, cascade.state_dict(), "cascade", fresh=("refinement.",))
-    sample = heldout_set(1, 64, 128, 192.0)[0]
-    left, right = (to_tensor(v, torch.device("cpu")) for v in (sample.left, sample.right))
-    gt = torch.from_numpy(np.asarray(sample.disparity, np.float32))[None, None]
+    cascade, model, (left, right, gt) = _added_to_cascade("light_cas_refine", "refinement.")
     with torch.no_grad():
         change = model.eval()(left, right).disparity - cascade(left, right).disparity
     assert 0 < change.abs().max() and change.abs().mean() < 0.02
@@ -350,17 +358,8 @@ def test_volume_filter_starts_at_zero_and_trains_alone():
     """Added to cascade weights, an untrained volume filter leaves the disparity exactly as it
     was; trained alone on one pair its stage's loss falls, it no longer scores zero, and the
     cascade's parameters do not move."""
-    from casstereo_core.data import heldout_set
-    from casstereo_core.estimator import to_tensor
     from casstereo_core.train import trainable, train_mode
-    from casstereo_core.weights import load_into
-    torch.manual_seed(0)
-    cascade = build_model(load_preset("light_cas")).eval()
-    model = build_model(load_preset("light_cas_hybrid"))
-    load_into(model, cascade.state_dict(), "cascade", fresh=("stages.1.volume_filter.",))
-    sample = heldout_set(1, 64, 128, 192.0)[0]
-    left, right = (to_tensor(v, torch.device("cpu")) for v in (sample.left, sample.right))
-    gt = torch.from_numpy(np.asarray(sample.disparity, np.float32))[None, None]
+    cascade, model, (left, right, gt) = _added_to_cascade("light_cas_hybrid", "stages.1.volume_filter.")
     with torch.no_grad():
         assert torch.equal(model.eval()(left, right).disparity, cascade(left, right).disparity)
     frozen = {k: v.clone() for k, v in model.state_dict().items() if ".volume_filter." not in k}
