@@ -123,11 +123,18 @@ def test_init_starts_a_new_run_from_weights_and_keeps_history(tmp_path, capsys):
     assert "differs from the run's 'gwcnet'" in capsys.readouterr().err
 
 
-def test_a_refinement_is_added_to_trained_weights_and_trained_alone(tmp_path, capsys):
+def _trained_alone(tmp_path, preset: str, train_only: str) -> Path:
+    """Run "a" (light_cas, one step), then run "b": ``preset`` from a's weights, two steps of
+    ``--train-only train_only``. Returns a's weights file."""
     assert _train(tmp_path / "a", "--stop-after", "1") == 0
     first = tmp_path / "a" / "model.safetensors"
-    assert _train(tmp_path / "b", "--preset", "light_cas_refine", "--init", str(first),
-                  "--train-only", "refinement", "--stop-after", "2") == 0
+    assert _train(tmp_path / "b", "--preset", preset, "--init", str(first),
+                  "--train-only", train_only, "--stop-after", "2") == 0
+    return first
+
+
+def test_a_refinement_is_added_to_trained_weights_and_trained_alone(tmp_path, capsys):
+    first = _trained_alone(tmp_path, "light_cas_refine", "refinement")
     assert "the refinement starts untrained" in capsys.readouterr().out
     a, b = load_file(str(first)), load_file(str(tmp_path / "b" / "model.safetensors"))
     assert all(torch.equal(a[k], b[k]) for k in a)
@@ -142,10 +149,7 @@ def test_a_refinement_is_added_to_trained_weights_and_trained_alone(tmp_path, ca
 
 
 def test_a_volume_filter_is_added_to_trained_weights_and_trained_alone(tmp_path, capsys):
-    assert _train(tmp_path / "a", "--stop-after", "1") == 0
-    first = tmp_path / "a" / "model.safetensors"
-    assert _train(tmp_path / "b", "--preset", "light_cas_hybrid", "--init", str(first),
-                  "--train-only", "volume_filter", "--stop-after", "2") == 0
+    first = _trained_alone(tmp_path, "light_cas_hybrid", "volume_filter")
     assert "the stages.1.volume_filter starts untrained" in capsys.readouterr().out
     a, b = load_file(str(first)), load_file(str(tmp_path / "b" / "model.safetensors"))
     assert all(torch.equal(a[k], b[k]) for k in a) and any(".volume_filter." in k for k in b)
@@ -155,10 +159,7 @@ def test_a_volume_filter_is_added_to_trained_weights_and_trained_alone(tmp_path,
 
 def test_one_stage_trains_alone(tmp_path, capsys):
     """--train-only stages.2 (a module's qualified name) moves the third stage alone."""
-    assert _train(tmp_path / "a", "--stop-after", "1") == 0
-    assert _train(tmp_path / "b", "--init", str(tmp_path / "a" / "model.safetensors"),
-                  "--train-only", "stages.2", "--stop-after", "2") == 0
-    a = load_file(str(tmp_path / "a" / "model.safetensors"))
+    a = load_file(str(_trained_alone(tmp_path, "light_cas", "stages.2")))
     b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)["model"]
     assert all(torch.equal(a[k], b[k]) for k in a if not k.startswith("stages.2."))
     assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("stages.2."))
