@@ -7,13 +7,14 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .candidates import candidate_hypotheses, regression_reach
 from .features import FeaturePyramid, LightBackbone, ResNetBackbone
 from .fused_correlation import shifted_correlation, window_taps, windowed_correlation
 from .hypotheses import (local_spread, residual_hypotheses, uniform_hypotheses, uniform_volume_planes,
                          volume_hypotheses)
 from .presets import Preset, StageSpec
 from .refinement import DisparityRefinement
-from .regression import confidence, single_modal_soft_argmin, soft_argmin
+from .regression import confidence, nearby_soft_argmin, single_modal_soft_argmin, soft_argmin
 from .regularization import CostAggregation2D, CostRegularization, VolumeFilter
 from .timing import Timer, untimed
 from .upsampling import ConvexUpsampler
@@ -28,7 +29,8 @@ class StageOutput:
     disparity: B x 1 x h x w at the stage's resolution; full: B x 1 x H x W;
     probability, hypotheses, scores: B x D x h x w (scores: the last head's, -inf on planes
     beyond the range; the distribution loss takes its log-softmax); aux_full:
-    full-resolution disparities of the extra training heads (empty at inference).
+    full-resolution disparities of the extra training heads (empty at inference); windows:
+    planes of each evenly spaced window along D (``StageSpec.windows``).
     """
 
     disparity: torch.Tensor
@@ -37,6 +39,7 @@ class StageOutput:
     hypotheses: torch.Tensor
     aux_full: list[torch.Tensor]
     scores: torch.Tensor
+    windows: tuple[int, ...]
 
 
 @dataclass
@@ -56,8 +59,8 @@ class CascadeStage(nn.Module):
         self.spec = spec
         if spec.aggregation == "2d":
             self.regularization: nn.Module = CostAggregation2D(
-                spec.volume_channels, spec.volume_planes, spec.channels, spec.regularization_channels,
-                spec.hourglasses, spec.planes, spec.groups)
+                spec.volume_channels, spec.volume_count, spec.channels, spec.regularization_channels,
+                spec.hourglasses, spec.hypothesis_count, spec.groups)
         else:
             self.regularization = CostRegularization(spec.volume_channels, spec.regularization_channels,
                                                      spec.hourglasses)
@@ -67,9 +70,10 @@ class CascadeStage(nn.Module):
     def window_taps(self, planes: torch.Tensor) -> int:
         """Taps for ``windowed_correlation`` of these per-pixel volume planes (B x Dv x h x w,
         this stage's pixels); 0 where warping every plane costs less. Windows without neighbour
-        spread have a fixed width; spread ones are measured (not in an exported graph)."""
+        spread have a fixed width; spread ones are measured (not in an exported graph);
+        candidate windows lie apart, so their planes are warped one by one."""
         spec = self.spec
-        if not spec.groups:
+        if not spec.groups or spec.candidates:
             return 0
         if not spec.spread:
             span = (spec.volume_planes - 1) * spec.upsample_planes * spec.interval / spec.stride
@@ -133,9 +137,11 @@ class CascadeStage(nn.Module):
                 right: tuple[torch.Tensor, torch.Tensor | None], hypotheses: torch.Tensor | None,
                 max_disparity: float | torch.Tensor, all_heads: bool = False,
                 single_modal: bool = True) -> StageOutput:
-        """hypotheses: B x D x h x w in full-resolution pixels, or None for the uniform planes
-        0, I, ..., (D-1)I (a first stage); planes beyond ``max_disparity`` get no probability.
-        single_modal: regress with the spec's ``single_modal_radius`` (else over all planes)."""
+        """hypotheses: B x D x h x w in full-resolution pixels (D = ``spec.hypothesis_count``),
+        or None for the uniform planes 0, I, ..., (D-1)I (a first stage); planes beyond
+        ``max_disparity`` get no probability. single_modal: regress with the spec's
+        ``single_modal_radius`` (else over all planes); a stage with candidates always
+        regresses near its most probable plane (``candidates.regression_reach``)."""
         spec = self.spec
         uniform = None
         if hypotheses is None:
@@ -143,8 +149,8 @@ class CascadeStage(nn.Module):
             uniform = [p / spec.stride for p in uniform_volume_planes(spec.planes, spec.interval,
                                                                       spec.upsample_planes)]
         b, d, h, w = hypotheses.shape
-        if d != spec.planes or left[0].shape[-2:] != (h, w):
-            raise ValueError(f"stage expects {spec.planes} hypotheses at the features' size "
+        if d != spec.hypothesis_count or left[0].shape[-2:] != (h, w):
+            raise ValueError(f"stage expects {spec.hypothesis_count} hypotheses at the features' size "
                              f"{tuple(left[0].shape[-2:])}, got {tuple(hypotheses.shape)}")
         planes = volume_hypotheses(hypotheses, spec.upsample_planes) / spec.stride
         volume = self.cost_volume(left, right, planes, uniform)
@@ -158,13 +164,15 @@ class CascadeStage(nn.Module):
         scores = [_along_planes(s, d) for s in scores]
         beyond = hypotheses > max_disparity
         scores = [s.masked_fill(beyond, float("-inf")) for s in scores]
-        if spec.single_modal_radius and single_modal:
+        if spec.candidates:
+            results = [nearby_soft_argmin(s, hypotheses, regression_reach(spec)) for s in scores]
+        elif spec.single_modal_radius and single_modal:
             results = [single_modal_soft_argmin(s, hypotheses, spec.single_modal_radius) for s in scores]
         else:
             results = [soft_argmin(s, hypotheses) for s in scores]
         fulls = [self.upsampler(disp, left[0]) for disp, _ in results]
         disparity, probability = results[-1]
-        return StageOutput(disparity, fulls[-1], probability, hypotheses, fulls[:-1], scores[-1])
+        return StageOutput(disparity, fulls[-1], probability, hypotheses, fulls[:-1], scores[-1], spec.windows)
 
 
 def _along_planes(scores: torch.Tensor, planes: int) -> torch.Tensor:
@@ -237,6 +245,8 @@ class CascadeStereo(nn.Module):
                     center = F.avg_pool2d(previous, spec.stride)
                     spread = local_spread(center) if spec.spread else None
                     hypotheses = residual_hypotheses(center, spec.planes, spec.interval, max_disparity, spread)
+                    if spec.candidates:
+                        hypotheses = candidate_hypotheses(hypotheses, center, spec, max_disparity)
                 outputs.append(stage(lf, rf, hypotheses, max_disparity, all_heads,
                                      single_modal=single_modal_training or not self.training))
                 if self.refinement is not None and k == len(self.stages) - 1:

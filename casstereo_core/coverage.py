@@ -35,7 +35,8 @@ def network_output(model: CascadeStereo, left: np.ndarray, right: np.ndarray, ma
 
 @dataclass
 class StageCoverage:
-    """Counts over valid pixels per stage: inside the window (within tolerance), bad-2."""
+    """Counts over valid pixels per stage: inside the window (any of a stage's windows, within
+    tolerance), bad-2."""
 
     valid: int = 0
     inside: list[int] = field(default_factory=list)
@@ -59,10 +60,12 @@ class StageCoverage:
         self.valid += int(valid.sum())
         for k, stage in enumerate(out.stages):
             factor = truth.shape[-1] // stage.hypotheses.shape[-1]
-            low = F.interpolate(stage.hypotheses[:, :1], scale_factor=factor, mode="nearest")
-            high = F.interpolate(stage.hypotheses[:, -1:], scale_factor=factor, mode="nearest")
-            inside = (truth >= low - tolerance) & (truth <= high + tolerance) & valid
-            self.inside[k] += int(inside.sum())
+            inside = torch.zeros_like(valid)
+            for window in stage.hypotheses.split(list(stage.windows), dim=1):
+                low = F.interpolate(window[:, :1], scale_factor=factor, mode="nearest")
+                high = F.interpolate(window[:, -1:], scale_factor=factor, mode="nearest")
+                inside |= (truth >= low - tolerance) & (truth <= high + tolerance)
+            self.inside[k] += int((inside & valid).sum())
             self.bad2[k] += int(((stage.full - truth).abs() > 2.0)[valid].sum())
 
     def rows(self) -> list[tuple[int, float, float]]:

@@ -23,22 +23,36 @@ def head_weights(count: int) -> list[float]:
 
 
 @torch.no_grad()
-def block_histogram(gt: torch.Tensor, hypotheses: torch.Tensor, max_disparity: float) -> tuple[torch.Tensor, torch.Tensor]:
+def block_histogram(gt: torch.Tensor, hypotheses: torch.Tensor, max_disparity: float,
+                    windows: tuple[int, ...] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Each stage pixel's target distribution over its own hypotheses.
 
     The valid ground truth of the stride x stride block of full-resolution pixels a stage
     pixel covers, each value shared between the two planes around it (linear weights, so
     the histogram's mean is the values' mean); values beyond the window by a plane spacing
-    or more count nowhere. At a depth edge the target has both surfaces' modes.
+    or more count nowhere. At a depth edge the target has both surfaces' modes. With several
+    windows along D (``StageSpec.windows``) each value counts in every window it lands in.
 
-    gt: B x 1 x H x W (NaN = invalid); hypotheses: B x D x h x w, ascending, evenly spaced
-    per pixel, H = stride * h. Returns (target B x D x h x w summing to 1 where any value
-    lands, weight B x 1 x h x w: the share of the block's pixels that landed, in [0, 1]).
+    gt: B x 1 x H x W (NaN = invalid); hypotheses: B x D x h x w, each window ascending and
+    evenly spaced per pixel, H = stride * h. Returns (target B x D x h x w summing to 1 where
+    any value lands, weight B x 1 x h x w: the largest share of the block's pixels that
+    landed in one window, in [0, 1]).
     """
     stride = gt.shape[-1] // hypotheses.shape[-1]
-    b, d, h, w = hypotheses.shape
     samples = F.pixel_unshuffle(gt, stride)
-    spacing = (hypotheses[:, 1:2] - hypotheses[:, :1]).clamp(min=1e-6)
+    counts = [_landed(samples, window, max_disparity)
+              for window in hypotheses.split(list(windows or (hypotheses.shape[1],)), dim=1)]
+    target = torch.cat(counts, dim=1)
+    mass = target.sum(dim=1, keepdim=True)
+    landed = torch.stack([c.sum(dim=1, keepdim=True) for c in counts]).amax(dim=0)
+    return target / mass.clamp(min=1e-6), landed / (stride * stride)
+
+
+def _landed(samples: torch.Tensor, hypotheses: torch.Tensor, max_disparity: float) -> torch.Tensor:
+    """Linear-weight counts B x D x h x w of the block samples (B x s*s x h x w) over one
+    ascending, evenly spaced window of hypotheses B x D x h x w."""
+    b, d, h, w = hypotheses.shape
+    spacing = (hypotheses[:, 1:2] - hypotheses[:, :1]).clamp(min=1e-6) if d > 1 else torch.ones_like(hypotheses)
     position = (samples - hypotheses[:, :1]) / spacing  # in planes; NaN where invalid
     lands = valid_mask(samples, max_disparity) & (position > -1) & (position < d)
     position = torch.where(lands, position, torch.zeros_like(position))
@@ -49,16 +63,14 @@ def block_histogram(gt: torch.Tensor, hypotheses: torch.Tensor, max_disparity: f
     target = samples.new_zeros(b, d + 2, h, w)
     target.scatter_add_(1, index, torch.where(lands, 1.0 - upper, torch.zeros_like(upper)))
     target.scatter_add_(1, index + 1, torch.where(lands, upper, torch.zeros_like(upper)))
-    target = target[:, 1:d + 1]
-    mass = target.sum(dim=1, keepdim=True)
-    return target / mass.clamp(min=1e-6), mass / (stride * stride)
+    return target[:, 1:d + 1]
 
 
 def distribution_loss(scores: torch.Tensor, hypotheses: torch.Tensor, gt: torch.Tensor,
-                      max_disparity: float) -> torch.Tensor:
+                      max_disparity: float, windows: tuple[int, ...] | None = None) -> torch.Tensor:
     """Cross-entropy of softmax(scores) against ``block_histogram``, each pixel weighted by
     its landed share. scores, hypotheses: B x D x h x w; gt: B x 1 x H x W. Returns a scalar."""
-    target, weight = block_histogram(gt, hypotheses.float(), max_disparity)
+    target, weight = block_histogram(gt, hypotheses.float(), max_disparity, windows)
     log_probability = torch.log_softmax(scores.float(), dim=1).masked_fill(target <= 0, 0.0)
     cross_entropy = -(target * log_probability).sum(dim=1, keepdim=True)
     return (weight * cross_entropy).sum() / weight.sum().clamp(min=1e-6)
@@ -82,7 +94,7 @@ def cascade_loss(output: CascadeOutput, gt: torch.Tensor, stage_weights: tuple[f
             stage_loss = stage_loss + hw * (err * mask).sum() / count
         if distribution_weight:
             stage_loss = stage_loss + distribution_weight * distribution_loss(
-                stage.scores, stage.hypotheses, gt, max_disparity)
+                stage.scores, stage.hypotheses, gt, max_disparity, stage.windows)
         per_stage.append(float(stage_loss.detach()))
         total = total + weight * stage_loss
     return total, per_stage

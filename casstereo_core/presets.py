@@ -45,6 +45,13 @@ class StageSpec:
       convolutions, a residual pair, one hourglass, a scoring head that starts at zero) whose
       scores add to the 2D heads': shift-equivariant matching along D beside the 2D context;
       0: none.
+    candidates: planes of each of two more windows (a refining, 2D-aggregation stage only),
+      centred on the lowest and the highest previous disparity within ``candidate_radius``
+      pixels of the stage's pixel, at the stage's interval: at a depth edge the window then
+      reaches the surface on the other side of it, which the previous stage may have placed a
+      few pixels off. The stage regresses over the planes within its own window's width (plus a
+      plane) of its most probable one, in training too; 0: none.
+    candidate_radius: that neighbourhood's radius, in the stage's pixels (>= 1 with candidates).
     """
 
     stride: int
@@ -61,10 +68,28 @@ class StageSpec:
     correlation: str = "dot"
     single_modal_radius: int = 0
     volume_filter: int = 0
+    candidates: int = 0
+    candidate_radius: int = 0
 
     @property
     def upsample_planes(self) -> int:
         return self.planes // self.volume_planes
+
+    @property
+    def windows(self) -> tuple[int, ...]:
+        """Planes of each window along D, in order: (candidates, planes, candidates) for a
+        stage with neighbour candidates (low, own, high), else (planes,)."""
+        return (self.candidates, self.planes, self.candidates) if self.candidates else (self.planes,)
+
+    @property
+    def hypothesis_count(self) -> int:
+        """Hypotheses regressed per pixel, all windows together."""
+        return sum(self.windows)
+
+    @property
+    def volume_count(self) -> int:
+        """Planes of the cost volume, all windows together."""
+        return self.volume_planes + 2 * self.candidates
 
     @property
     def volume_channels(self) -> int:
@@ -133,10 +158,12 @@ class Preset:
                                    loss_weights=())
 
     def additions_over(self, saved: Preset) -> list[str] | None:
-        """Module prefixes of the optional parts (refinement, stages' volume filters) this
-        preset has and ``saved`` lacks, when ``saved`` is this network with only those left
-        out (its weights start this preset, those parts untrained); None when it differs in
-        anything else."""
+        """Module prefixes of the optional parts (refinement, stages' volume filters, stages'
+        neighbour candidates) this preset has and ``saved`` lacks, when ``saved`` is this
+        network with only those left out (its weights start this preset, those parts
+        untrained); None when it differs in anything else. A stage's candidates are named
+        ``stages.k.candidates.`` (no module of their own: ``candidates.widened`` adapts the
+        stage's saved weights to them)."""
         if len(saved.stages) != len(self.stages):
             return None
         if saved.refinement is not None and saved.refinement != self.refinement:
@@ -147,6 +174,9 @@ class Preset:
             if mine.volume_filter and not theirs.volume_filter:
                 mine = dataclasses.replace(mine, volume_filter=0)
                 fresh.append(f"stages.{k}.volume_filter.")
+            if mine.candidates and not theirs.candidates:
+                mine = dataclasses.replace(mine, candidates=0, candidate_radius=0)
+                fresh.append(f"stages.{k}.candidates.")
             stages.append(mine)
         same = dataclasses.replace(self.cascade(), stages=tuple(stages)).over_all_planes() == saved.cascade()
         return fresh if same else None
@@ -194,7 +224,8 @@ def _parse_stage(source: str, k: int, raw: Any) -> StageSpec:
     for key in ("stride", "planes", "volume_planes", "channels", "regularization_channels"):
         if getattr(stage, key) <= 0:
             raise PresetError(f"{where}.{key}: must be positive, got {getattr(stage, key)}")
-    for key in ("groups", "concat", "hourglasses", "single_modal_radius", "volume_filter"):
+    for key in ("groups", "concat", "hourglasses", "single_modal_radius", "volume_filter", "candidates",
+                "candidate_radius"):
         if getattr(stage, key) < 0:
             raise PresetError(f"{where}.{key}: must be >= 0, got {getattr(stage, key)}")
     if stage.interval <= 0:
@@ -216,6 +247,18 @@ def _parse_stage(source: str, k: int, raw: Any) -> StageSpec:
         raise PresetError(f"{where}.correlation: cosine needs group-wise correlation (groups > 0)")
     if k == 0 and stage.spread:
         raise PresetError(f"{where}.spread: the first stage spans the whole range and has no spread")
+    if stage.candidates:
+        if k == 0:
+            raise PresetError(f"{where}.candidates: the first stage has no previous disparity to take them from")
+        if stage.aggregation != "2d":
+            raise PresetError(f"{where}.candidates: only a 2d-aggregation stage has them, this stage is 3d")
+        if stage.volume_planes != stage.planes:
+            raise PresetError(f"{where}.candidates: need volume_planes equal to planes, got "
+                              f"{stage.volume_planes} and {stage.planes}")
+        if stage.candidate_radius < 1:
+            raise PresetError(f"{where}.candidate_radius: must be >= 1 with candidates, got {stage.candidate_radius}")
+    elif stage.candidate_radius:
+        raise PresetError(f"{where}.candidate_radius: set without candidates")
     return stage
 
 

@@ -29,6 +29,18 @@ def single_modal_soft_argmin(scores: torch.Tensor, hypotheses: torch.Tensor,
     return disparity, probability
 
 
+def nearby_soft_argmin(scores: torch.Tensor, hypotheses: torch.Tensor,
+                       reach: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """``soft_argmin`` restricted to the hypotheses within ``reach`` pixels of the most
+    probable one's disparity (renormalised there): single-modal weighting for planes that are
+    not one ascending window (a stage with neighbour candidates). Same shapes as ``soft_argmin``."""
+    probability = torch.softmax(scores.float(), dim=1)
+    best = hypotheses.gather(1, probability.argmax(dim=1, keepdim=True))
+    kept = probability * ((hypotheses - best).abs() <= reach).to(probability.dtype)
+    disparity = (kept * hypotheses).sum(dim=1, keepdim=True) / kept.sum(dim=1, keepdim=True)
+    return disparity, probability
+
+
 def confidence(probability: torch.Tensor, hypotheses: torch.Tensor, disparity: torch.Tensor,
                radius: float) -> torch.Tensor:
     """Probability mass of the hypotheses within ``radius`` of the estimate, in [0, 1].

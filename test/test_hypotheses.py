@@ -50,3 +50,21 @@ def test_volume_planes_are_group_means():
     v = volume_hypotheses(h, 4)
     assert v.shape == (1, 12, 2, 2)
     assert v[0, 0, 0, 0] == 6 and torch.all(v.diff(dim=1) == 16)
+
+
+def test_candidate_windows_sit_on_the_neighbourhood_extremes():
+    """Beside a depth edge (10 | 40) the low window centres on 10 and the high one on 40 on
+    both sides of it, within the radius; farther away all three windows coincide."""
+    from casstereo_core.candidates import candidate_hypotheses
+    from casstereo_core.presets import load_preset
+    spec = load_preset("light_cas_candidates").stages[2]
+    center = torch.tensor([10.0] * 6 + [40.0] * 6).view(1, 1, 1, 12)
+    own = residual_hypotheses(center, spec.planes, spec.interval, 192.0)
+    h = candidate_hypotheses(own, center, spec, 192.0)
+    low, mine, high = h.split(list(spec.windows), dim=1)
+    assert h.shape == (1, spec.hypothesis_count, 1, 12) and torch.equal(mine, own)
+    near = slice(6 - spec.candidate_radius, 6 + spec.candidate_radius)
+    assert torch.allclose(low.mean(1)[0, 0, near], torch.tensor(10.0))
+    assert torch.allclose(high.mean(1)[0, 0, near], torch.tensor(40.0))
+    assert torch.allclose(low.mean(1)[..., 0], center[..., 0]) and torch.allclose(high.mean(1)[..., -1], center[..., -1])
+    assert torch.allclose(low.diff(dim=1), torch.full_like(low.diff(dim=1), spec.interval))

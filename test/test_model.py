@@ -157,6 +157,19 @@ def test_block_histogram_holds_each_blocks_ground_truth():
     assert torch.equal(block_histogram(gt, window, 64.0)[1], torch.zeros(1, 1, 1, 2))
 
 
+def test_block_histogram_counts_in_every_window_along_d():
+    """Windows [low | own | high] along D: a block of 30s lands in the high window only, one
+    of 20s in the own window and the low one where they overlap."""
+    gt = torch.tensor([[30.0, 30.0, 20.0, 20.0], [30.0, 30.0, 20.0, 20.0]]).view(1, 1, 2, 4)
+    low = torch.tensor([19.0, 20.0, 21.0]).view(1, 3, 1, 1).expand(1, 3, 1, 2)
+    own = torch.tensor([20.0, 21.0, 22.0, 23.0]).view(1, 4, 1, 1).expand(1, 4, 1, 2)
+    high = torch.tensor([29.5, 30.5, 31.5]).view(1, 3, 1, 1).expand(1, 3, 1, 2)
+    target, weight = block_histogram(gt, torch.cat([low, own, high], 1), 64.0, (3, 4, 3))
+    assert torch.allclose(target[0, :, 0, 0], torch.tensor([0, 0, 0, 0, 0, 0, 0, .5, .5, 0]))
+    assert torch.allclose(target[0, :, 0, 1], torch.tensor([0, .5, 0, .5, 0, 0, 0, 0, 0, 0]))
+    assert torch.allclose(weight.flatten(), torch.ones(2))
+
+
 def test_distribution_loss_is_minimised_by_the_target():
     """Scores trained on the cross-entropy alone reach the block histogram's distribution."""
     torch.manual_seed(0)
@@ -235,6 +248,19 @@ def test_window_coverage_counts_each_stage():
     masked = StageCoverage()
     masked.add_output(out, sample.disparity, 192.0, mask=half)
     assert masked.valid == int(((gt > 0) & (gt < 192.0) & half).sum()) > 0
+
+
+def test_window_coverage_counts_any_window_but_not_the_gaps_between():
+    """A stage with windows [10-12 | 30-33 | 60-62] covers truths of 11, 31 and 61, not 45."""
+    from casstereo_core.cascade import CascadeOutput, StageOutput
+    from casstereo_core.coverage import StageCoverage
+    planes = torch.tensor([10.0, 11, 12, 30, 31, 32, 33, 60, 61, 62]).view(1, 10, 1, 1).expand(1, 10, 1, 4)
+    gt = np.array([[11.0, 31.0, 45.0, 61.0]], np.float32)
+    full = torch.from_numpy(gt)[None, None]
+    stage = StageOutput(full, full, torch.full((1, 10, 1, 4), 0.1), planes, [], torch.zeros(1, 10, 1, 4), (3, 4, 3))
+    counts = StageCoverage()
+    counts.add_output(CascadeOutput([stage], full, full), gt, 192.0)
+    assert counts.rows() == [(1, 75.0, 0.0)]
 
 
 def test_window_oracle_centres_a_refining_stage_on_the_truth():
@@ -378,3 +404,39 @@ def test_volume_filter_starts_at_zero_and_trains_alone():
     volume = torch.randn(1, 8, 16, 8, 16)
     assert losses[-1] < losses[0] and model.stages[1].volume_filter(volume).abs().max() > 0
     assert all(torch.equal(v, model.state_dict()[k]) for k, v in frozen.items())
+
+
+def test_candidates_start_from_the_saved_stage_and_get_gradient():
+    """light_cas weights widened to light_cas_candidates (``candidates.widened``): with the
+    candidate planes' scores held far down the disparity is light_cas's; as widened it is
+    near it, and a training step's loss reaches the candidate planes' weights."""
+    from casstereo_core.candidates import widened
+    from casstereo_core.data import heldout_set
+    from casstereo_core.estimator import to_tensor
+    torch.manual_seed(0)
+    light, preset = load_preset("light_cas"), load_preset("light_cas_candidates")
+    cascade, model = build_model(light).eval(), build_model(preset).eval()
+    model.load_state_dict(widened(cascade.state_dict(), light, preset))
+    sample = heldout_set(1, 64, 128, 192.0)[0]
+    left, right = (to_tensor(v, torch.device("cpu")) for v in (sample.left, sample.right))
+    gt = torch.from_numpy(np.asarray(sample.disparity, np.float32))[None, None]
+    head = model.stages[2].regularization.heads[0]
+    n = preset.stages[2].candidates
+    with torch.no_grad():
+        saved = cascade(left, right).disparity
+        start = model(left, right).disparity
+        head.bias[:n] -= 1e4
+        head.bias[-n:] -= 1e4
+        assert torch.allclose(model(left, right).disparity, saved, atol=1e-3)
+        head.bias[:n] += 1e4
+        head.bias[-n:] += 1e4
+    assert (start - saved).abs().mean() < 0.5
+    model.train()
+    out = model(left, right, all_heads=True, single_modal_training=True)
+    cascade_loss(out, gt, preset.loss_weights, preset.max_disparity, 0.5)[0].backward()
+    entry = model.stages[2].regularization.entry[0].weight.grad
+    spec = preset.stages[2]
+    volume = entry[:, :spec.volume_channels * spec.volume_count].reshape(entry.shape[0], spec.volume_channels,
+                                                                          spec.volume_count, 3, 3)
+    assert volume[:, :, :n].abs().sum() > 0 and volume[:, :, -n:].abs().sum() > 0
+    assert head.weight.grad[:n].abs().sum() > 0 and head.weight.grad[-n:].abs().sum() > 0

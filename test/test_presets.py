@@ -6,6 +6,15 @@ import pytest
 import casstereo_core
 from casstereo_core.presets import PresetError, load_preset, parse_preset
 
+SECOND = {"stride": 4, "planes": 8, "interval": 1, "volume_planes": 8, "channels": 32, "groups": 8,
+          "concat": 0, "regularization_channels": 16, "hourglasses": 1, "aggregation": "2d"}
+
+
+def _second(**keys):
+    """An edit that gives BASE a refining 2D stage with these keys."""
+    return lambda p: p.update(stages=[p["stages"][0], {**SECOND, **keys}], loss_weights=[1.0, 1.0])
+
+
 BASE = {
     "name": "t", "backbone": "light", "max_disparity": 192,
     "stages": [{"stride": 8, "planes": 48, "interval": 4, "volume_planes": 12, "channels": 64, "groups": 8,
@@ -50,6 +59,16 @@ def test_unknown_preset_lists_choices():
     (lambda p: p["stages"][0].update(volume_filter=-1), r"stages\[0\]\.volume_filter: must be >= 0"),
     (lambda p: p["stages"][0].update(aggregation="2d", volume_filter=8, volume_planes=6, planes=48),
      r"stages\[0\]\.volume_planes: must be a multiple of 4 with a volume_filter"),
+    (lambda p: p["stages"][0].update(candidates=4, candidate_radius=2, aggregation="2d", volume_planes=48),
+     r"stages\[0\]\.candidates: the first stage has no previous"),
+    (_second(candidates=4, candidate_radius=2, aggregation="3d"),
+     r"stages\[1\]\.candidates: only a 2d-aggregation stage"),
+    (_second(candidates=4, candidate_radius=2, volume_planes=4),
+     r"stages\[1\]\.candidates: need volume_planes equal to planes"),
+    (_second(candidates=4),
+     r"stages\[1\]\.candidate_radius: must be >= 1 with candidates"),
+    (_second(candidate_radius=2), r"stages\[1\]\.candidate_radius: set without candidates"),
+    (_second(candidates=-1), r"stages\[1\]\.candidates: must be >= 0"),
     (lambda p: p.update(refinement=[16]), r"refinement: expected a mapping"),
     (lambda p: p.update(refinement={"channels": 16}), r"refinement\.dilations: missing"),
     (lambda p: p.update(refinement={"channels": 0, "dilations": [1]}), r"refinement\.channels: must be positive"),
@@ -62,6 +81,9 @@ def test_validation_names_the_key(edit, message):
     with pytest.raises(PresetError, match=message):
         parse_preset(raw, "x.yaml")
     parse_preset(copy.deepcopy(BASE))
+    two = copy.deepcopy(BASE)
+    _second(candidates=4, candidate_radius=2)(two)
+    assert parse_preset(two).stages[1].windows == (4, 8, 4)
 
 
 def test_single_modal_radius_is_an_inference_setting():
@@ -85,8 +107,8 @@ def test_refinement_is_part_of_the_network_and_survives_json():
 
 
 def test_added_parts_are_named_by_their_modules():
-    """Weights of light_cas start light_cas_refine or light_cas_hybrid (their added parts
-    untrained); no other pairing passes."""
+    """Weights of light_cas start light_cas_refine, light_cas_hybrid or light_cas_candidates
+    (their added parts untrained); no other pairing passes."""
     import dataclasses
     light, refined, hybrid = (load_preset(n) for n in ("light_cas", "light_cas_refine", "light_cas_hybrid"))
     assert hybrid.stages[1].volume_filter == 8 and not hybrid.same_network(light)
@@ -94,6 +116,9 @@ def test_added_parts_are_named_by_their_modules():
     assert refined.additions_over(light) == ["refinement."] and light.additions_over(light) == []
     assert light.additions_over(hybrid) is None and light.additions_over(refined) is None
     assert hybrid.additions_over(refined) is None and load_preset("gwcnet_cas").additions_over(light) is None
+    candidates = load_preset("light_cas_candidates")
+    assert candidates.stages[2].windows == (6, 8, 6) and candidates.stages[2].hypothesis_count == 20
+    assert candidates.additions_over(light) == ["stages.2.candidates."] and light.additions_over(candidates) is None
     wider = dataclasses.replace(hybrid, stages=(*hybrid.stages[:2], dataclasses.replace(hybrid.stages[2], planes=16)))
     assert wider.additions_over(light) is None
 

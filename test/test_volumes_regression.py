@@ -2,7 +2,7 @@
 import pytest
 import torch
 
-from casstereo_core.regression import confidence, single_modal_soft_argmin, soft_argmin
+from casstereo_core.regression import confidence, nearby_soft_argmin, single_modal_soft_argmin, soft_argmin
 from casstereo_core.upsampling import ConvexUpsampler
 from casstereo_core.volumes import concatenation, groupwise_correlation
 
@@ -52,6 +52,17 @@ def test_single_modal_soft_argmin_takes_the_dominant_mode():
     assert mode.item() == pytest.approx((0.4 * 2 + 0.2 * 3) / 0.6, abs=1e-4) and torch.allclose(prob, full)
     wide, _ = single_modal_soft_argmin(scores, hyp, 9)
     assert torch.allclose(wide, mean)
+
+
+def test_nearby_soft_argmin_keeps_the_planes_near_the_mode_wherever_they_lie_along_d():
+    """Two windows along D (planes 20-23 and 5-8): the regression keeps the planes within
+    reach of the most probable one's disparity, not of its index."""
+    hyp = torch.tensor([20.0, 21, 22, 23, 5, 6, 7, 8]).view(1, 8, 1, 1)
+    probability = torch.tensor([0.05, 0.1, 0.05, 0.0, 0.2, 0.4, 0.2, 0.0]).view(1, 8, 1, 1) + 1e-9
+    mode, full = nearby_soft_argmin(probability.log(), hyp, 2.0)
+    assert mode.item() == pytest.approx((0.2 * 5 + 0.4 * 6 + 0.2 * 7) / 0.8, abs=1e-4)
+    assert torch.allclose(full.sum(1), torch.ones(1, 1, 1))
+    assert nearby_soft_argmin(probability.log(), hyp, 20.0)[0].item() == pytest.approx(soft_argmin(probability.log(), hyp)[0].item())
 
 
 def test_convex_upsampling_is_a_convex_combination():
