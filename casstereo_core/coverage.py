@@ -14,6 +14,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .candidates import neighbourhood_extremes
 from .cascade import CascadeOutput, CascadeStereo
 from .estimator import to_tensor
 
@@ -31,6 +32,22 @@ def network_output(model: CascadeStereo, left: np.ndarray, right: np.ndarray, ma
         guide = (oracle[0], torch.from_numpy(truth.astype(np.float32))[None, None])
     with torch.inference_mode():
         return model(to_tensor(left, CPU), to_tensor(right, CPU), max_disparity, guide=guide)
+
+
+def candidate_oracle(model: CascadeStereo, left: np.ndarray, right: np.ndarray, gt: np.ndarray,
+                     max_disparity: float, stage: int, radius: int) -> np.ndarray:
+    """A guide (H x W, NaN where the truth is unknown) for ``network_output``'s oracle at
+    refining stage ``stage``: of stage ``stage``-1's disparity and the lowest and highest of it
+    within ``radius`` pixels at stage ``stage``'s resolution, the one nearest the truth. The
+    errors left if that stage always chose the right one of the windows
+    ``StageSpec.candidates`` would give it."""
+    previous = network_output(model, left, right, max_disparity).stages[stage - 2].full
+    stride = model.stages[stage - 1].spec.stride
+    low, high = neighbourhood_extremes(F.avg_pool2d(previous, stride), radius)
+    options = torch.cat([previous, *(F.interpolate(x, scale_factor=stride, mode="nearest") for x in (low, high))], 1)
+    truth = torch.from_numpy(gt.astype(np.float32))[None, None]
+    nearest = options.gather(1, (options - truth.nan_to_num(-1e4)).abs().argmin(dim=1, keepdim=True))
+    return np.where(np.isfinite(gt) & (gt > 0), nearest[0, 0].numpy(), np.nan)
 
 
 @dataclass

@@ -1,14 +1,17 @@
 """Per cascade stage: how often its hypothesis window holds the ground truth, beside its bad-2.
 
     python scripts/window_coverage.py [WEIGHTS] [--pairs 40] [--regions] [--data DIR ...]
-                                      [--oracle K]
+                                      [--oracle K [--candidates R]]
 
 On the held-out synthetic set (512x256) and each Middlebury-2014 / KITTI-2015 folder given.
 Where a stage's coverage is well below 100 %, the
 errors of that stage (and all after it) come from the window the stage before it placed,
 not from matching inside the window. ``--oracle K`` centres stage K's window on the ground
 truth (where it is known) instead of on stage K-1's output: the bad-2 each stage from K on
-would leave after a perfect stage K-1.
+would leave after a perfect stage K-1; with ``--candidates R`` it centres the window instead
+on the one of stage K-1's disparity and the lowest and highest of it within R pixels (at
+stage K's resolution) that lies nearest the truth: what a stage with those candidate windows
+(``StageSpec.candidates``) would leave if it always chose right.
 """
 from __future__ import annotations
 
@@ -19,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from casstereo_core import StereoEstimator
-from casstereo_core.coverage import StageCoverage, network_output
+from casstereo_core.coverage import StageCoverage, candidate_oracle, network_output
 from casstereo_core.error_regions import REGIONS, AnalysedPair, analysis_sources, region_masks
 from casstereo_core.progress import progress
 
@@ -45,10 +48,14 @@ def main() -> int:
                         help="Middlebury-2014 or KITTI-2015 folders, tables of their own")
     parser.add_argument("--oracle", type=int, metavar="K",
                         help="centre refining stage K's window on the ground truth")
+    parser.add_argument("--candidates", type=int, metavar="R",
+                        help="with --oracle: on the nearest of the previous disparity and its extremes within R")
     args = parser.parse_args()
     model = StereoEstimator.from_pretrained(weights=args.weights).model.eval()
     if args.oracle is not None and not 2 <= args.oracle <= len(model.stages):
         parser.error(f"--oracle must be a refining stage, 2 to {len(model.stages)}, got {args.oracle}")
+    if args.candidates is not None and (args.oracle is None or args.candidates < 1):
+        parser.error("--candidates needs --oracle K and a radius of at least 1")
     for title, pairs in analysis_sources(args.pairs, args.data):
         counts = {"all valid pixels": StageCoverage()}
         if args.regions:
@@ -56,11 +63,17 @@ def main() -> int:
         for p in progress(pairs, desc="coverage", unit="pair"):
             p = padded(p, model.preset.input_multiple)
             oracle = None if args.oracle is None else (args.oracle, p.disparity)
+            if args.candidates:
+                oracle = (args.oracle, candidate_oracle(model, p.left, p.right, p.disparity, p.max_disparity,
+                                                        args.oracle, args.candidates))
             out = network_output(model, p.left, p.right, p.max_disparity, oracle)
             masks = region_masks(p.left, p.disparity, p.occlusion) if args.regions else {}
             for name, tally in counts.items():
                 tally.add_output(out, p.disparity, p.max_disparity, mask=masks.get(name))
         guided = "" if args.oracle is None else f", stage {args.oracle}'s window centred on the ground truth"
+        if args.candidates:
+            guided = (f", stage {args.oracle}'s window centred on the candidate (radius {args.candidates}) "
+                      f"nearest the ground truth")
         print(f"{title}, {args.weights or 'shipped weights'}{guided}")
         for name, tally in counts.items():
             print(f"\n{name}\n")

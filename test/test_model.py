@@ -265,8 +265,9 @@ def test_window_coverage_counts_any_window_but_not_the_gaps_between():
 
 def test_window_oracle_centres_a_refining_stage_on_the_truth():
     """Guided at stage 3, the stages before it are unchanged and stage 3's window holds the
-    truth but at depth steps; a guide unknown everywhere changes nothing; stage 1 has no
-    window to guide."""
+    truth but at depth steps; the candidate oracle's guide is nowhere farther from the truth
+    than stage 2's disparity, and nearer on some pixels; a guide unknown everywhere changes
+    nothing; stage 1 has no window to guide."""
     from casstereo_core.coverage import StageCoverage, network_output
     from casstereo_core.data import heldout_set
     model = build_model(load_preset("light_cas")).eval()
@@ -281,6 +282,13 @@ def test_window_oracle_centres_a_refining_stage_on_the_truth():
         counts.add_output(out, gt, 192.0)
         coverage[name] = counts.rows()[2][1]
     assert coverage["guided"] > 90.0 > coverage["plain"]
+    from casstereo_core.coverage import candidate_oracle
+    guide = candidate_oracle(model, sample.left, sample.right, gt, 192.0, 3, 2)
+    known = np.isfinite(gt) & (gt > 0)
+    previous = plain.stages[1].full[0, 0].numpy()
+    assert np.array_equal(np.isfinite(guide), known)
+    assert np.all(np.abs(guide - gt)[known] <= np.abs(previous - gt)[known] + 1e-4)
+    assert np.mean(np.abs(guide - gt)[known] < np.abs(previous - gt)[known] - 1.0) > 0.001
     unknown = network_output(model, sample.left, sample.right, 192.0, oracle=(3, np.full_like(gt, np.nan)))
     assert torch.equal(unknown.stages[2].full, plain.stages[2].full)
     with pytest.raises(ValueError, match="refining stage, 2 to 3, got 1"):
