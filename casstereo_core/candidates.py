@@ -8,17 +8,20 @@ lets the stage's matching choose. On the shipped weights, centring the last stag
 on the one of the three nearest the truth took the real pair's bad-2 from 9.5 to 7.3 %.
 
 Windows lie along D as [low | own | high]; each is evenly spaced, so losses and coverage
-treat them one at a time (``StageSpec.windows``).
+treat them one at a time (``StageSpec.windows``). The 2D aggregation scores the candidate
+planes with a module of its own (``CandidateScoring``), which starts at the matching prior
+alone, so it joins trained weights and can be trained alone (``--train-only candidate_scoring``).
 """
 from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 from .hypotheses import residual_hypotheses
-from .presets import Preset, StageSpec
+from .presets import StageSpec
 
-CANDIDATE_BIAS = -3.0  # candidate planes' initial score bias, below the own planes' mean
+CANDIDATE_BIAS = -3.0  # candidate planes' initial score offset: a little below the own planes
 
 
 def neighbourhood_extremes(center: torch.Tensor, radius: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -46,28 +49,23 @@ def regression_reach(spec: StageSpec) -> float:
     return spec.planes * spec.interval
 
 
-def widened(tensors: dict[str, torch.Tensor], saved: Preset, preset: Preset) -> dict[str, torch.Tensor]:
-    """Saved weights adapted to the stages ``preset`` gives candidates and ``saved`` does not.
+class CandidateScoring(nn.Module):
+    """The 2D aggregation's part for the candidate planes: their correlations enter its
+    features through a convolution of their own (added after its entry), and heads of their
+    own score them from each hourglass's output. Both start at zero (the heads' bias at
+    ``CANDIDATE_BIAS``), so the candidate planes begin scored by the matching prior alone, a
+    little below the own planes, and trained weights without them keep their output nearly."""
 
-    The 2D aggregation reads the volume's planes as channels (group-major) and scores each
-    plane with its heads. The own window's channels and scores keep their weights; the
-    candidate planes' input weights start at zero and their scores at zero weights with the
-    own scores' mean bias, so at the start they score by the matching prior alone.
-    """
-    out = dict(tensors)
-    for k, (mine, theirs) in enumerate(zip(preset.stages, saved.stages)):
-        if not mine.candidates or theirs.candidates:
-            continue
-        prefix = f"stages.{k}.regularization."
-        n, d, groups = mine.candidates, mine.volume_planes, mine.volume_channels
-        entry = out[prefix + "entry.0.weight"]
-        volume, context = entry[:, :groups * d], entry[:, groups * d:]
-        volume = volume.reshape(entry.shape[0], groups, d, *entry.shape[2:])
-        wide = volume.new_zeros(entry.shape[0], groups, d + 2 * n, *entry.shape[2:])
-        wide[:, :, n:n + d] = volume
-        out[prefix + "entry.0.weight"] = torch.cat([wide.flatten(1, 2), context], dim=1)
-        for name in [key for key in out if key.startswith(prefix + "heads.")]:
-            head = out[name]
-            pad = head.new_zeros(n, *head.shape[1:]) if head.dim() > 1 else (head.mean() + CANDIDATE_BIAS).expand(n).clone()
-            out[name] = torch.cat([pad, head, pad], dim=0)
-    return out
+    def __init__(self, in_channels: int, channels: int, planes: int, heads: int) -> None:
+        super().__init__()
+        self.entry = nn.Conv2d(in_channels, channels, 3, 1, 1, bias=False)
+        self.heads = nn.ModuleList(nn.Conv2d(channels, planes, 3, 1, 1) for _ in range(heads))
+        nn.init.zeros_(self.entry.weight)
+        for head in self.heads:
+            nn.init.zeros_(head.weight)
+            nn.init.constant_(head.bias, CANDIDATE_BIAS)
+
+    def features(self, volume: torch.Tensor) -> torch.Tensor:
+        """Candidate planes' volume B x C x 2n x H x W -> B x channels x H x W."""
+        b, c, d, h, w = volume.shape
+        return self.entry(volume.reshape(b, c * d, h, w))

@@ -59,8 +59,8 @@ class CascadeStage(nn.Module):
         self.spec = spec
         if spec.aggregation == "2d":
             self.regularization: nn.Module = CostAggregation2D(
-                spec.volume_channels, spec.volume_count, spec.channels, spec.regularization_channels,
-                spec.hourglasses, spec.hypothesis_count, spec.groups)
+                spec.volume_channels, spec.volume_planes, spec.channels, spec.regularization_channels,
+                spec.hourglasses, spec.planes, spec.groups, spec.candidates)
         else:
             self.regularization = CostRegularization(spec.volume_channels, spec.regularization_channels,
                                                      spec.hourglasses)

@@ -87,11 +87,6 @@ class StageSpec:
         return sum(self.windows)
 
     @property
-    def volume_count(self) -> int:
-        """Planes of the cost volume, all windows together."""
-        return self.volume_planes + 2 * self.candidates
-
-    @property
     def volume_channels(self) -> int:
         return self.groups + 2 * self.concat
 
@@ -161,9 +156,7 @@ class Preset:
         """Module prefixes of the optional parts (refinement, stages' volume filters, stages'
         neighbour candidates) this preset has and ``saved`` lacks, when ``saved`` is this
         network with only those left out (its weights start this preset, those parts
-        untrained); None when it differs in anything else. A stage's candidates are named
-        ``stages.k.candidates.`` (no module of their own: ``candidates.widened`` adapts the
-        stage's saved weights to them)."""
+        untrained); None when it differs in anything else."""
         if len(saved.stages) != len(self.stages):
             return None
         if saved.refinement is not None and saved.refinement != self.refinement:
@@ -176,7 +169,7 @@ class Preset:
                 fresh.append(f"stages.{k}.volume_filter.")
             if mine.candidates and not theirs.candidates:
                 mine = dataclasses.replace(mine, candidates=0, candidate_radius=0)
-                fresh.append(f"stages.{k}.candidates.")
+                fresh.append(f"stages.{k}.regularization.candidate_scoring.")
             stages.append(mine)
         same = dataclasses.replace(self.cascade(), stages=tuple(stages)).over_all_planes() == saved.cascade()
         return fresh if same else None

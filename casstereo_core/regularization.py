@@ -5,6 +5,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .candidates import CandidateScoring
 from .features import conv_bn
 
 
@@ -72,16 +73,21 @@ class Hourglass(nn.Module):
         return F.relu(self.up1(_resize(u2, x)) + self.skip0(x), inplace=True)
 
 
-def scored_heads(x: torch.Tensor, hourglasses: nn.ModuleList, heads: nn.ModuleList,
-                 all_heads: bool) -> list[torch.Tensor]:
-    """Run the stacked hourglasses; score each one's output with its head (only the last
-    unless ``all_heads``), or ``x`` itself with the single head when there are none."""
+def head_inputs(x: torch.Tensor, hourglasses: nn.ModuleList, all_heads: bool) -> list[tuple[int, torch.Tensor]]:
+    """Run the stacked hourglasses: (head index, input) of each head to score (only the
+    last unless ``all_heads``); ``x`` itself for the single head when there are none."""
     outputs = []
     for hourglass in hourglasses:
         x = hourglass(x)
         outputs.append(x)
-    pairs = list(zip(heads, outputs or [x]))
-    return [head(f) for head, f in (pairs if all_heads else pairs[-1:])]
+    pairs = list(enumerate(outputs or [x]))
+    return pairs if all_heads else pairs[-1:]
+
+
+def scored_heads(x: torch.Tensor, hourglasses: nn.ModuleList, heads: nn.ModuleList,
+                 all_heads: bool) -> list[torch.Tensor]:
+    """Each head's scores of its hourglass's output (``head_inputs``)."""
+    return [heads[i](f) for i, f in head_inputs(x, hourglasses, all_heads)]
 
 
 def _resize(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
@@ -152,27 +158,41 @@ class CostAggregation2D(nn.Module):
     Far cheaper than 3D convolutions on CPUs; the head scores all ``planes`` hypotheses
     directly. A 2D convolution is not shift-equivariant along D, so each head's scores are
     a residual on a matching prior: the group-mean correlation (the volume's first
-    ``groups`` channels) interpolated to the planes, times a learned gain.
+    ``groups`` channels) interpolated to the planes, times a learned gain. With
+    ``candidates`` (planes per candidate window) the volume's planes are [low | own | high]
+    and ``CandidateScoring`` handles the candidate ones.
     """
 
     def __init__(self, in_channels: int, volume_planes: int, context_channels: int, channels: int,
-                 hourglasses: int, planes: int, groups: int) -> None:
+                 hourglasses: int, planes: int, groups: int, candidates: int = 0) -> None:
         super().__init__()
-        self.planes, self.groups = planes, groups
+        self.planes, self.groups, self.candidates = planes, groups, candidates
         self.entry = conv_bn(in_channels * volume_planes + context_channels, channels)
         self.hourglasses = nn.ModuleList(Hourglass2D(channels) for _ in range(hourglasses))
         self.heads = nn.ModuleList(nn.Conv2d(channels, planes, 3, 1, 1) for _ in range(max(hourglasses, 1)))
         self.prior_gain = nn.Parameter(torch.tensor(PRIOR_GAIN)) if groups else None
+        self.candidate_scoring = (CandidateScoring(in_channels * 2 * candidates, channels, 2 * candidates,
+                                                   max(hourglasses, 1)) if candidates else None)
 
     def forward(self, volume: torch.Tensor, context: torch.Tensor, all_heads: bool = False) -> list[torch.Tensor]:
-        """volume: B x C x Dv x H x W; context: B x Cc x H x W. Returns scores B x D x H x W."""
-        b, c, d, h, w = volume.shape
-        x = self.entry(torch.cat([volume.reshape(b, c * d, h, w), context], dim=1))
-        scores = scored_heads(x, self.hourglasses, self.heads, all_heads)
+        """volume: B x C x Dv x H x W (Dv = volume planes + 2 candidates); context:
+        B x Cc x H x W. Returns scores B x D x H x W (D = planes + 2 candidates)."""
+        n = self.candidates
+        own = volume[:, :, n:volume.shape[2] - n] if n else volume
+        b, c, d, h, w = own.shape
+        x = self.entry(torch.cat([own.reshape(b, c * d, h, w), context], dim=1))
+        if self.candidate_scoring is not None:
+            x = x + self.candidate_scoring.features(torch.cat([volume[:, :, :n], volume[:, :, -n:]], dim=2))
+        inputs = head_inputs(x, self.hourglasses, all_heads)
+        scores = [self.heads[i](f) for i, f in inputs]
+        if self.candidate_scoring is not None:
+            extra = [self.candidate_scoring.heads[i](f) for i, f in inputs]
+            scores = [torch.cat([e[:, :n], s, e[:, n:]], dim=1) for s, e in zip(scores, extra)]
         if self.prior_gain is None:
             return scores
         prior = (volume if c == self.groups else volume[:, :self.groups]).mean(dim=1)
-        if d != self.planes:
-            prior = F.interpolate(prior.unsqueeze(1), size=(self.planes, h, w), mode="trilinear",
+        planes = self.planes + 2 * n
+        if prior.shape[1] != planes:
+            prior = F.interpolate(prior.unsqueeze(1), size=(planes, h, w), mode="trilinear",
                                   align_corners=False).squeeze(1)
         return [s + self.prior_gain * prior for s in scores]

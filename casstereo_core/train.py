@@ -30,7 +30,6 @@ from .ema import WeightEMA
 from .loss import cascade_loss, valid_mask
 from .presets import Preset, load_preset, preset_from_json
 from .progress import progress
-from .candidates import widened
 from .weights import load_into, read_weights, save_weights
 
 CHECKPOINT = "checkpoint.pt"
@@ -253,7 +252,6 @@ def init_from(model: CascadeStereo, path: Path, preset: Preset) -> tuple[list[di
         parts = ", ".join("the " + prefix.rstrip(".") for prefix in fresh)
         verb = "starts" if len(fresh) == 1 else "start"
         print(f"--init {path}: preset {saved.name!r} has the run's cascade; {parts} {verb} untrained")
-        tensors = widened(tensors, saved, preset)
     load_into(model, tensors, str(path), tuple(fresh))
     run: dict = {"weights": str(path), "hardware": metadata.get("hardware", "unknown"), "train_minutes": 0.0}
     run.update({key: json.loads(metadata[key]) for key in ("recipe", "steps", "train_minutes") if key in metadata})

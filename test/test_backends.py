@@ -180,18 +180,15 @@ def test_candidate_windows_export_and_match_torch(pair):
     from casstereo_core.presets import load_preset
     torch.manual_seed(0)
     model = build_model(load_preset("light_cas_candidates")).eval()
-    head = model.stages[2].regularization.heads[0]
-    n = model.stages[2].spec.candidates
+    head = model.stages[2].regularization.candidate_scoring.heads[0]
     with torch.no_grad():
-        head.bias[:n] += 2.0
-        head.bias[-n:] += 2.0
+        head.bias += 5.0
     expected = StereoEstimator(model, trained=True).predict(*pair)
     out = StereoEstimator(model, trained=True, backend="onnxruntime").predict(*pair)
     both = np.isfinite(out.disparity) & np.isfinite(expected.disparity)
     assert both.mean() > 0.99
     assert np.abs(out.disparity - expected.disparity)[both].mean() < PARITY_PX
     with torch.no_grad():
-        head.bias[:n] -= 1e4
-        head.bias[-n:] -= 1e4
+        head.bias -= 1e4
     without = StereoEstimator(model, trained=True).predict(*pair).disparity
     assert np.nanmean(np.abs(without - expected.disparity)) > 4 * PARITY_PX

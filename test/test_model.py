@@ -414,37 +414,31 @@ def test_volume_filter_starts_at_zero_and_trains_alone():
     assert all(torch.equal(v, model.state_dict()[k]) for k, v in frozen.items())
 
 
-def test_candidates_start_from_the_saved_stage_and_get_gradient():
-    """light_cas weights widened to light_cas_candidates (``candidates.widened``): with the
-    candidate planes' scores held far down the disparity is light_cas's; as widened it is
-    near it, and a training step's loss reaches the candidate planes' weights."""
-    from casstereo_core.candidates import widened
-    from casstereo_core.data import heldout_set
-    from casstereo_core.estimator import to_tensor
-    torch.manual_seed(0)
-    light, preset = load_preset("light_cas"), load_preset("light_cas_candidates")
-    cascade, model = build_model(light).eval(), build_model(preset).eval()
-    model.load_state_dict(widened(cascade.state_dict(), light, preset))
-    sample = heldout_set(1, 64, 128, 192.0)[0]
-    left, right = (to_tensor(v, torch.device("cpu")) for v in (sample.left, sample.right))
-    gt = torch.from_numpy(np.asarray(sample.disparity, np.float32))[None, None]
-    head = model.stages[2].regularization.heads[0]
-    n = preset.stages[2].candidates
+def test_candidates_start_from_the_saved_stage_and_train_alone():
+    """Added to light_cas weights, untrained candidate scoring leaves the disparity as it was
+    when the candidate planes' scores are held far down, and near it as it starts; trained
+    alone on one pair its stage's loss falls and nothing else moves."""
+    from casstereo_core.train import trainable, train_mode
+    fresh = "stages.2.regularization.candidate_scoring."
+    cascade, model, (left, right, gt) = _added_to_cascade("light_cas_candidates", fresh)
+    scoring = model.stages[2].regularization.candidate_scoring
     with torch.no_grad():
         saved = cascade(left, right).disparity
-        start = model(left, right).disparity
-        head.bias[:n] -= 1e4
-        head.bias[-n:] -= 1e4
+        start = model.eval()(left, right).disparity
+        scoring.heads[0].bias -= 1e4
         assert torch.allclose(model(left, right).disparity, saved, atol=1e-3)
-        head.bias[:n] += 1e4
-        head.bias[-n:] += 1e4
+        scoring.heads[0].bias += 1e4
     assert (start - saved).abs().mean() < 0.5
-    model.train()
-    out = model(left, right, all_heads=True, single_modal_training=True)
-    cascade_loss(out, gt, preset.loss_weights, preset.max_disparity, 0.5)[0].backward()
-    entry = model.stages[2].regularization.entry[0].weight.grad
-    spec = preset.stages[2]
-    volume = entry[:, :spec.volume_channels * spec.volume_count].reshape(entry.shape[0], spec.volume_channels,
-                                                                          spec.volume_count, 3, 3)
-    assert volume[:, :, :n].abs().sum() > 0 and volume[:, :, -n:].abs().sum() > 0
-    assert head.weight.grad[:n].abs().sum() > 0 and head.weight.grad[-n:].abs().sum() > 0
+    frozen = {k: v.clone() for k, v in model.state_dict().items() if not k.startswith(fresh)}
+    optimizer = torch.optim.Adam(trainable(model, "candidate_scoring"), lr=3e-3)
+    train_mode(model, "candidate_scoring")
+    losses = []
+    for _ in range(15):
+        out = model(left, right, all_heads=True, single_modal_training=True)
+        loss = cascade_loss(out, gt, (0.0, 0.0, 1.0), 192.0, 0.5)[0]
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+    assert losses[-1] < losses[0] and scoring.entry.weight.abs().max() > 0
+    assert all(torch.equal(v, model.state_dict()[k]) for k, v in frozen.items())

@@ -118,7 +118,8 @@ def test_added_parts_are_named_by_their_modules():
     assert hybrid.additions_over(refined) is None and load_preset("gwcnet_cas").additions_over(light) is None
     candidates = load_preset("light_cas_candidates")
     assert candidates.stages[2].windows == (6, 8, 6) and candidates.stages[2].hypothesis_count == 20
-    assert candidates.additions_over(light) == ["stages.2.candidates."] and light.additions_over(candidates) is None
+    assert candidates.additions_over(light) == ["stages.2.regularization.candidate_scoring."]
+    assert light.additions_over(candidates) is None
     wider = dataclasses.replace(hybrid, stages=(*hybrid.stages[:2], dataclasses.replace(hybrid.stages[2], planes=16)))
     assert wider.additions_over(light) is None
 

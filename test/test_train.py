@@ -157,15 +157,11 @@ def test_a_volume_filter_is_added_to_trained_weights_and_trained_alone(tmp_path,
     assert "--train-only volume_filter: preset light_cas has no volume_filter" in capsys.readouterr().err
 
 
-def test_candidates_are_added_to_trained_weights_and_their_stage_trained_alone(tmp_path, capsys):
-    """light_cas weights start light_cas_candidates, the last stage's weights widened to its
-    candidate planes; --train-only stages.2 leaves the rest as it was."""
-    first = _trained_alone(tmp_path, "light_cas_candidates", "stages.2")
-    assert "the stages.2.candidates starts untrained" in capsys.readouterr().out
+def test_candidates_are_added_to_trained_weights_and_trained_alone(tmp_path, capsys):
+    first = _trained_alone(tmp_path, "light_cas_candidates", "candidate_scoring")
+    assert "the stages.2.regularization.candidate_scoring starts untrained" in capsys.readouterr().out
     a, b = load_file(str(first)), load_file(str(tmp_path / "b" / "model.safetensors"))
-    assert set(a) == set(b) and all(torch.equal(a[k], b[k]) for k in a if not k.startswith("stages.2."))
-    key = "stages.2.regularization.heads.0.bias"
-    assert a[key].shape == (8,) and b[key].shape == (20,)
+    assert all(torch.equal(a[k], b[k]) for k in a) and any(".candidate_scoring." in k for k in b)
 
 
 def test_one_stage_trains_alone(tmp_path, capsys):
