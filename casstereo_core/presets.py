@@ -248,6 +248,8 @@ def _parse_stage(source: str, k: int, raw: Any) -> StageSpec:
         if stage.volume_planes != stage.planes:
             raise PresetError(f"{where}.candidates: need volume_planes equal to planes, got "
                               f"{stage.volume_planes} and {stage.planes}")
+        if stage.volume_filter:
+            raise PresetError(f"{where}.candidates: a stage has either candidates or a volume_filter, not both")
         if stage.candidate_radius < 1:
             raise PresetError(f"{where}.candidate_radius: must be >= 1 with candidates, got {stage.candidate_radius}")
     elif stage.candidate_radius:

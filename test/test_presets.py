@@ -65,6 +65,7 @@ def test_unknown_preset_lists_choices():
      r"stages\[1\]\.candidates: only a 2d-aggregation stage"),
     (_second(candidates=4, candidate_radius=2, volume_planes=4),
      r"stages\[1\]\.candidates: need volume_planes equal to planes"),
+    (_second(candidates=4, candidate_radius=2, volume_filter=8), r"stages\[1\]\.candidates: a stage has either"),
     (_second(candidates=4),
      r"stages\[1\]\.candidate_radius: must be >= 1 with candidates"),
     (_second(candidate_radius=2), r"stages\[1\]\.candidate_radius: set without candidates"),
