@@ -30,31 +30,39 @@ def block_histogram(gt: torch.Tensor, hypotheses: torch.Tensor, max_disparity: f
     The valid ground truth of the stride x stride block of full-resolution pixels a stage
     pixel covers, each value shared between the two planes around it (linear weights, so
     the histogram's mean is the values' mean); values beyond the window by a plane spacing
-    or more count nowhere. At a depth edge the target has both surfaces' modes. With several
-    windows along D (``StageSpec.windows``) each value counts in every window it lands in.
+    or more count nowhere. At a depth edge the target has both surfaces' modes. With windows
+    [low | own | high] along D (``StageSpec.windows``) a value counts in the own window if it
+    lands there, else in the first candidate window it lands in: the target looks to the
+    candidates only where the own window misses.
 
     gt: B x 1 x H x W (NaN = invalid); hypotheses: B x D x h x w, each window ascending and
     evenly spaced per pixel, H = stride * h. Returns (target B x D x h x w summing to 1 where
-    any value lands, weight B x 1 x h x w: the largest share of the block's pixels that
-    landed in one window, in [0, 1]).
+    any value lands, weight B x 1 x h x w: the share of the block's pixels that landed, in
+    [0, 1]).
     """
     stride = gt.shape[-1] // hypotheses.shape[-1]
     samples = F.pixel_unshuffle(gt, stride)
-    counts = [_landed(samples, window, max_disparity)
-              for window in hypotheses.split(list(windows or (hypotheses.shape[1],)), dim=1)]
+    parts = hypotheses.split(list(windows or (hypotheses.shape[1],)), dim=1)
+    order = [1, 0, 2] if len(parts) == 3 else list(range(len(parts)))
+    taken = ~valid_mask(samples, max_disparity)
+    counts: list[torch.Tensor] = [hypotheses.new_zeros(0)] * len(parts)
+    for i in order:
+        counts[i], lands = _landed(samples, parts[i], taken)
+        taken = taken | lands
     target = torch.cat(counts, dim=1)
     mass = target.sum(dim=1, keepdim=True)
-    landed = torch.stack([c.sum(dim=1, keepdim=True) for c in counts]).amax(dim=0)
-    return target / mass.clamp(min=1e-6), landed / (stride * stride)
+    return target / mass.clamp(min=1e-6), mass / (stride * stride)
 
 
-def _landed(samples: torch.Tensor, hypotheses: torch.Tensor, max_disparity: float) -> torch.Tensor:
+def _landed(samples: torch.Tensor, hypotheses: torch.Tensor,
+            taken: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Linear-weight counts B x D x h x w of the block samples (B x s*s x h x w) over one
-    ascending, evenly spaced window of hypotheses B x D x h x w."""
+    ascending, evenly spaced window of hypotheses B x D x h x w, leaving out the samples
+    ``taken`` marks (invalid or counted elsewhere); and which samples landed."""
     b, d, h, w = hypotheses.shape
     spacing = (hypotheses[:, 1:2] - hypotheses[:, :1]).clamp(min=1e-6) if d > 1 else torch.ones_like(hypotheses)
     position = (samples - hypotheses[:, :1]) / spacing  # in planes; NaN where invalid
-    lands = valid_mask(samples, max_disparity) & (position > -1) & (position < d)
+    lands = ~taken & (position > -1) & (position < d)
     position = torch.where(lands, position, torch.zeros_like(position))
     below = position.floor()
     upper = position - below
@@ -63,7 +71,7 @@ def _landed(samples: torch.Tensor, hypotheses: torch.Tensor, max_disparity: floa
     target = samples.new_zeros(b, d + 2, h, w)
     target.scatter_add_(1, index, torch.where(lands, 1.0 - upper, torch.zeros_like(upper)))
     target.scatter_add_(1, index + 1, torch.where(lands, upper, torch.zeros_like(upper)))
-    return target[:, 1:d + 1]
+    return target[:, 1:d + 1], lands
 
 
 def distribution_loss(scores: torch.Tensor, hypotheses: torch.Tensor, gt: torch.Tensor,

@@ -157,16 +157,16 @@ def test_block_histogram_holds_each_blocks_ground_truth():
     assert torch.equal(block_histogram(gt, window, 64.0)[1], torch.zeros(1, 1, 1, 2))
 
 
-def test_block_histogram_counts_in_every_window_along_d():
-    """Windows [low | own | high] along D: a block of 30s lands in the high window only, one
-    of 20s in the own window and the low one where they overlap."""
+def test_block_histogram_looks_to_the_candidate_windows_where_the_own_one_misses():
+    """Windows [low | own | high] along D: a block of 30s, outside the own window, lands in
+    the high one; one of 20s lands in the own window only, though the low one holds it too."""
     gt = torch.tensor([[30.0, 30.0, 20.0, 20.0], [30.0, 30.0, 20.0, 20.0]]).view(1, 1, 2, 4)
     low = torch.tensor([19.0, 20.0, 21.0]).view(1, 3, 1, 1).expand(1, 3, 1, 2)
     own = torch.tensor([20.0, 21.0, 22.0, 23.0]).view(1, 4, 1, 1).expand(1, 4, 1, 2)
     high = torch.tensor([29.5, 30.5, 31.5]).view(1, 3, 1, 1).expand(1, 3, 1, 2)
     target, weight = block_histogram(gt, torch.cat([low, own, high], 1), 64.0, (3, 4, 3))
     assert torch.allclose(target[0, :, 0, 0], torch.tensor([0, 0, 0, 0, 0, 0, 0, .5, .5, 0]))
-    assert torch.allclose(target[0, :, 0, 1], torch.tensor([0, .5, 0, .5, 0, 0, 0, 0, 0, 0]))
+    assert torch.allclose(target[0, :, 0, 1], torch.tensor([0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0]))
     assert torch.allclose(weight.flatten(), torch.ones(2))
 
 
