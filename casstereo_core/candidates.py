@@ -10,7 +10,8 @@ on the one of the three nearest the truth took the real pair's bad-2 from 9.5 to
 Windows lie along D as [low | own | high]; each is evenly spaced, so losses and coverage
 treat them one at a time (``StageSpec.windows``). The 2D aggregation scores the candidate
 planes with a module of its own (``CandidateScoring``), which starts at the matching prior
-alone, so it joins trained weights and can be trained alone (``--train-only candidate_scoring``).
+alone and leaves the own planes' scores alone, so it joins trained weights and can be
+trained alone (``--train-only candidate_scoring``).
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .features import conv_bn
 from .hypotheses import residual_hypotheses
 from .presets import StageSpec
 
@@ -50,22 +52,21 @@ def regression_reach(spec: StageSpec) -> float:
 
 
 class CandidateScoring(nn.Module):
-    """The 2D aggregation's part for the candidate planes: their correlations enter its
-    features through a convolution of their own (added after its entry), and heads of their
-    own score them from each hourglass's output. Both start at zero (the heads' bias at
-    ``CANDIDATE_BIAS``), so the candidate planes begin scored by the matching prior alone, a
-    little below the own planes, and trained weights without them keep their output nearly."""
+    """Scores of the candidate planes, beside the 2D aggregation's own heads: two 3x3
+    convolutions over every plane's correlations (candidate and own, so that they compare)
+    and the aggregation's features at a head, then a head for the 2n candidate planes. The
+    head starts at zero with its bias at ``CANDIDATE_BIAS``, so the candidate planes begin
+    scored by the matching prior alone, a little below the own planes; the own planes' scores
+    never depend on it, so it joins trained weights and trains alone without touching them."""
 
-    def __init__(self, in_channels: int, channels: int, planes: int, heads: int) -> None:
+    def __init__(self, volume_channels: int, features: int, planes: int) -> None:
         super().__init__()
-        self.entry = nn.Conv2d(in_channels, channels, 3, 1, 1, bias=False)
-        self.heads = nn.ModuleList(nn.Conv2d(channels, planes, 3, 1, 1) for _ in range(heads))
-        nn.init.zeros_(self.entry.weight)
-        for head in self.heads:
-            nn.init.zeros_(head.weight)
-            nn.init.constant_(head.bias, CANDIDATE_BIAS)
+        self.body = nn.Sequential(conv_bn(volume_channels + features, features), conv_bn(features, features))
+        self.head = nn.Conv2d(features, planes, 3, 1, 1)
+        nn.init.zeros_(self.head.weight)
+        nn.init.constant_(self.head.bias, CANDIDATE_BIAS)
 
-    def features(self, volume: torch.Tensor) -> torch.Tensor:
-        """Candidate planes' volume B x C x 2n x H x W -> B x channels x H x W."""
+    def forward(self, volume: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+        """volume: B x C x D x H x W (all planes); features: B x F x H x W -> B x 2n x H x W."""
         b, c, d, h, w = volume.shape
-        return self.entry(volume.reshape(b, c * d, h, w))
+        return self.head(self.body(torch.cat([volume.reshape(b, c * d, h, w), features], dim=1)))

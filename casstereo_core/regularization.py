@@ -171,8 +171,8 @@ class CostAggregation2D(nn.Module):
         self.hourglasses = nn.ModuleList(Hourglass2D(channels) for _ in range(hourglasses))
         self.heads = nn.ModuleList(nn.Conv2d(channels, planes, 3, 1, 1) for _ in range(max(hourglasses, 1)))
         self.prior_gain = nn.Parameter(torch.tensor(PRIOR_GAIN)) if groups else None
-        self.candidate_scoring = (CandidateScoring(in_channels * 2 * candidates, channels, 2 * candidates,
-                                                   max(hourglasses, 1)) if candidates else None)
+        self.candidate_scoring = (CandidateScoring(in_channels * (volume_planes + 2 * candidates), channels,
+                                                   2 * candidates) if candidates else None)
 
     def forward(self, volume: torch.Tensor, context: torch.Tensor, all_heads: bool = False) -> list[torch.Tensor]:
         """volume: B x C x Dv x H x W (Dv = volume planes + 2 candidates); context:
@@ -181,12 +181,10 @@ class CostAggregation2D(nn.Module):
         own = volume[:, :, n:volume.shape[2] - n] if n else volume
         b, c, d, h, w = own.shape
         x = self.entry(torch.cat([own.reshape(b, c * d, h, w), context], dim=1))
-        if self.candidate_scoring is not None:
-            x = x + self.candidate_scoring.features(torch.cat([volume[:, :, :n], volume[:, :, -n:]], dim=2))
         inputs = head_inputs(x, self.hourglasses, all_heads)
         scores = [self.heads[i](f) for i, f in inputs]
         if self.candidate_scoring is not None:
-            extra = [self.candidate_scoring.heads[i](f) for i, f in inputs]
+            extra = [self.candidate_scoring(volume, f) for _, f in inputs]
             scores = [torch.cat([e[:, :n], s, e[:, n:]], dim=1) for s, e in zip(scores, extra)]
         if self.prior_gain is None:
             return scores

@@ -180,7 +180,7 @@ def test_candidate_windows_export_and_match_torch(pair):
     from casstereo_core.presets import load_preset
     torch.manual_seed(0)
     model = build_model(load_preset("light_cas_candidates")).eval()
-    head = model.stages[2].regularization.candidate_scoring.heads[0]
+    head = model.stages[2].regularization.candidate_scoring.head
     with torch.no_grad():
         head.bias += 5.0
     expected = StereoEstimator(model, trained=True).predict(*pair)

@@ -55,9 +55,11 @@ def test_gradients_reach_every_parameter(name, precision):
     gt = torch.full((2, 1, 2 * m, 4 * m), 3.0)
     if model.refinement is not None:  # its head starts at zero, which stops the gradient before it
         torch.nn.init.normal_(model.refinement.head.weight, std=0.1)
-    for stage in model.stages:  # so does a volume filter's
+    for stage in model.stages:  # so does a volume filter's, and a candidate scoring's
         if stage.volume_filter is not None:
             torch.nn.init.normal_(stage.volume_filter.regularization.heads[0][-1].weight, std=0.1)
+        if getattr(stage.regularization, "candidate_scoring", None) is not None:
+            torch.nn.init.normal_(stage.regularization.candidate_scoring.head.weight, std=0.1)
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
         out = model(left, right, max_disparity=2.0 * m, all_heads=True)
     assert out.disparity.dtype == torch.float32
@@ -425,9 +427,9 @@ def test_candidates_start_from_the_saved_stage_and_train_alone():
     with torch.no_grad():
         saved = cascade(left, right).disparity
         start = model.eval()(left, right).disparity
-        scoring.heads[0].bias -= 1e4
+        scoring.head.bias -= 1e4
         assert torch.allclose(model(left, right).disparity, saved, atol=1e-3)
-        scoring.heads[0].bias += 1e4
+        scoring.head.bias += 1e4
     assert (start - saved).abs().mean() < 0.5
     frozen = {k: v.clone() for k, v in model.state_dict().items() if not k.startswith(fresh)}
     optimizer = torch.optim.Adam(trainable(model, "candidate_scoring"), lr=3e-3)
@@ -440,5 +442,5 @@ def test_candidates_start_from_the_saved_stage_and_train_alone():
         loss.backward()
         optimizer.step()
         losses.append(loss.item())
-    assert losses[-1] < losses[0] and scoring.entry.weight.abs().max() > 0
+    assert losses[-1] < losses[0] and scoring.head.weight.abs().max() > 0
     assert all(torch.equal(v, model.state_dict()[k]) for k, v in frozen.items())
