@@ -153,42 +153,39 @@ def test_a_refinement_exports_and_matches_torch(pair):
     assert np.nanmean(np.abs(unrefined - expected.disparity)) > 4 * PARITY_PX
 
 
-def test_a_volume_filter_exports_and_matches_torch(pair):
-    """onnxruntime runs a preset with a 3D volume filter beside a 2D stage (its head perturbed
-    so that it moves the disparity) as PyTorch does."""
+def _volume_filter(model):
+    """Perturb light_cas_hybrid's volume filter head so that it moves the disparity; returns
+    what shuts it."""
+    head = model.stages[1].volume_filter.regularization.heads[0][-1].weight
+    torch.nn.init.normal_(head, std=1.0)
+    return head.zero_
+
+
+def _candidates(model):
+    """Raise light_cas_candidates' candidate scores so that they win on some pixels; returns
+    what shuts them."""
+    bias = model.stages[2].regularization.candidate_scoring.head.bias
+    bias += 5.0
+    return lambda: bias.sub_(1e4)
+
+
+@pytest.mark.parametrize("preset, added", [("light_cas_hybrid", _volume_filter),
+                                           ("light_cas_candidates", _candidates)])
+def test_an_added_part_exports_and_matches_torch(pair, preset, added):
+    """onnxruntime runs a preset with a 3D volume filter beside a 2D stage, or with candidate
+    windows at the last stage, made to move the disparity, as PyTorch does."""
     from casstereo_core.cascade import build_model
     from casstereo_core.presets import load_preset
     torch.manual_seed(0)
-    model = build_model(load_preset("light_cas_hybrid")).eval()
-    filter_head = model.stages[1].volume_filter.regularization.heads[0][-1].weight
-    torch.nn.init.normal_(filter_head, std=1.0)
+    model = build_model(load_preset(preset)).eval()
+    with torch.no_grad():
+        shut = added(model)
     expected = StereoEstimator(model, trained=True).predict(*pair)
     out = StereoEstimator(model, trained=True, backend="onnxruntime").predict(*pair)
     both = np.isfinite(out.disparity) & np.isfinite(expected.disparity)
     assert both.mean() > 0.99
     assert np.abs(out.disparity - expected.disparity)[both].mean() < PARITY_PX
     with torch.no_grad():
-        filter_head.zero_()
-    unfiltered = StereoEstimator(model, trained=True).predict(*pair).disparity
-    assert np.nanmean(np.abs(unfiltered - expected.disparity)) > 4 * PARITY_PX
-
-
-def test_candidate_windows_export_and_match_torch(pair):
-    """onnxruntime runs a last stage with neighbour candidate windows (their scores raised so
-    that they win on some pixels) as PyTorch does."""
-    from casstereo_core.cascade import build_model
-    from casstereo_core.presets import load_preset
-    torch.manual_seed(0)
-    model = build_model(load_preset("light_cas_candidates")).eval()
-    head = model.stages[2].regularization.candidate_scoring.head
-    with torch.no_grad():
-        head.bias += 5.0
-    expected = StereoEstimator(model, trained=True).predict(*pair)
-    out = StereoEstimator(model, trained=True, backend="onnxruntime").predict(*pair)
-    both = np.isfinite(out.disparity) & np.isfinite(expected.disparity)
-    assert both.mean() > 0.99
-    assert np.abs(out.disparity - expected.disparity)[both].mean() < PARITY_PX
-    with torch.no_grad():
-        head.bias -= 1e4
+        shut()
     without = StereoEstimator(model, trained=True).predict(*pair).disparity
     assert np.nanmean(np.abs(without - expected.disparity)) > 4 * PARITY_PX
