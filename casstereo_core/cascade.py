@@ -67,24 +67,36 @@ class CascadeStage(nn.Module):
         self.volume_filter = VolumeFilter(spec.volume_channels, spec.volume_filter) if spec.volume_filter else None
         self.upsampler = ConvexUpsampler(spec.channels, spec.stride)
 
+    def volume_windows(self, planes: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The volume planes (B x Dv x h x w) split into their evenly spaced windows along D:
+        low, own and high for a stage with candidates, else the one window."""
+        return planes.split(list(self.spec.windows), dim=1) if self.spec.candidates else (planes,)
+
     def window_taps(self, planes: torch.Tensor) -> int:
-        """Taps for ``windowed_correlation`` of these per-pixel volume planes (B x Dv x h x w,
-        this stage's pixels); 0 where warping every plane costs less. Windows without neighbour
-        spread have a fixed width; spread ones are measured (not in an exported graph);
-        candidate windows lie apart, so their planes are warped one by one."""
+        """Taps for ``windowed_correlation`` of each window of these per-pixel volume planes
+        (B x Dv x h x w, this stage's pixels); 0 where warping every plane costs less. Windows
+        without neighbour spread have a fixed width; spread ones are measured (not in an
+        exported graph)."""
         spec = self.spec
-        if not spec.groups or spec.candidates:
+        windows = self.volume_windows(planes)
+        if not spec.groups:
             return 0
         if not spec.spread:
-            span = (spec.volume_planes - 1) * spec.upsample_planes * spec.interval / spec.stride
+            span = (max(w.shape[1] for w in windows) - 1) * spec.upsample_planes * spec.interval / spec.stride
         elif torch.onnx.is_in_onnx_export():
             return 0
         else:
-            span = float((planes.amax(dim=1) - planes.amin(dim=1)).max())
+            span = max(float((w.amax(dim=1) - w.amin(dim=1)).max()) for w in windows)
         taps = window_taps(span)
-        # Per plane, warping gathers 2 x C channels; the taps gather C each, then 2 x G per plane.
-        warped = 2 * spec.volume_planes * spec.channels
-        return taps if taps * spec.channels + 2 * spec.volume_planes * spec.groups < warped else 0
+        # Per plane, warping gathers 2 x C channels; the taps gather C each (per window), then 2 x G per plane.
+        warped = 2 * planes.shape[1] * spec.channels
+        fused = len(windows) * taps * spec.channels + 2 * planes.shape[1] * spec.groups
+        return taps if fused < warped else 0
+
+    def windowed(self, left: torch.Tensor, right: torch.Tensor, planes: torch.Tensor, taps: int) -> torch.Tensor:
+        """``windowed_correlation`` of each window, B x G x Dv x h x w."""
+        windows = self.volume_windows(planes)
+        return torch.cat([windowed_correlation(left, right, w, self.spec.groups, taps) for w in windows], dim=2)
 
     def cost_volume(self, left: tuple[torch.Tensor, torch.Tensor | None],
                     right: tuple[torch.Tensor, torch.Tensor | None], planes: torch.Tensor,
@@ -110,7 +122,7 @@ class CascadeStage(nn.Module):
             if uniform is not None:
                 return torch.stack(list(shifted_correlation(left[0], right[0], uniform, spec.groups)), dim=2)
             if fused:
-                return windowed_correlation(left[0], right[0], planes, spec.groups, taps)
+                return self.windowed(left[0], right[0], planes, taps)
             return torch.cat([groupwise_correlation(left[0], warp_right(right[0], planes[:, d:d + 1])[0], spec.groups)
                               for d in range(planes.shape[1])], dim=2)
         volume = right[0].new_empty(b, spec.volume_channels, planes.shape[1], h, w)
@@ -118,7 +130,7 @@ class CascadeStage(nn.Module):
             for d, plane in enumerate(shifted_correlation(left[0], right[0], uniform, spec.groups)):
                 volume[:, :spec.groups, d] = plane
         elif fused:
-            volume[:, :spec.groups] = windowed_correlation(left[0], right[0], planes, spec.groups, taps)
+            volume[:, :spec.groups] = self.windowed(left[0], right[0], planes, taps)
         warped_groups = spec.groups > 0 and not fused
         sources = ([right[0]] if warped_groups else []) + ([right[1]] if spec.concat else [])
         if not sources:

@@ -62,7 +62,7 @@ def window_taps(span: float) -> int:
 def windowed_correlation(left: torch.Tensor, right: torch.Tensor, planes: torch.Tensor, groups: int,
                          taps: int) -> torch.Tensor:
     """Correlation volume for per-pixel windows (a refining stage) that span less than
-    ``taps - 1`` pixels (see ``window_taps``).
+    ``taps - 1`` pixels (see ``window_taps``); wider ones are refused (eager only).
 
     The right features are gathered at ``taps`` consecutive integer taps from each pixel's
     lowest source column, each tap correlated once; every plane then interpolates the G-channel
@@ -81,6 +81,9 @@ def windowed_correlation(left: torch.Tensor, right: torch.Tensor, planes: torch.
         tap = gather_columns(right, column) if exported else torch.gather(right, 3, column.long().expand(b, c, h, w))
         correlations.append(group_mean(left * tap, groups))
     position = source - lowest
+    if not exported and float(position.max()) > taps - 1:
+        raise ValueError(f"windowed_correlation: the planes span {float(position.max()):.2f} pixels from "
+                         f"their lowest tap, more than its {taps} taps cover")
     volume = (tent_interpolation if exported else gathered_interpolation)(correlations, position)
     return volume * valid.unsqueeze(1).to(volume.dtype)
 

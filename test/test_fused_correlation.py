@@ -7,6 +7,7 @@ import onnxruntime
 import pytest
 import torch
 
+from casstereo_core.candidates import candidate_hypotheses
 from casstereo_core.cascade import CascadeStage
 from casstereo_core.export import OPSET
 from casstereo_core.fused_correlation import (gathered_interpolation, shifted_correlation, tent_interpolation,
@@ -107,11 +108,19 @@ def test_window_taps_cover_windows_whose_ends_fall_on_integers():
     _same_value_and_gradient(fused, _reference(left, right, planes, 2), (left, right))
 
 
-@pytest.mark.parametrize("index", [1, 2])
-def test_refining_stages_of_the_default_preset_fuse_their_volumes(index):
-    """Stage 3 has a fixed window, stage 2 a neighbour-spread one that is measured; both fused
-    volumes equal the plane-by-plane one (cosine correlation)."""
-    spec = load_preset("light_cas").stages[index]
+def test_windowed_correlation_refuses_planes_wider_than_its_taps():
+    left, right = _features(8, (1, 4, 3, 20))
+    planes = (torch.arange(6, dtype=torch.float64) * 1.0).view(1, -1, 1, 1).expand(1, 6, 3, 20) + 2.0
+    with pytest.raises(ValueError, match="more than its 4 taps"):
+        windowed_correlation(left, right, planes, 2, window_taps(2.0) - 1)
+
+
+@pytest.mark.parametrize("preset,index", [("light_cas", 1), ("light_cas", 2), ("light_cas_candidates", 2)])
+def test_refining_stages_fuse_their_volumes(preset, index):
+    """light_cas's stage 3 has a fixed window, its stage 2 a neighbour-spread one that is
+    measured, light_cas_candidates' stage 3 three windows apart (each correlated at its own
+    taps); every fused volume equals the plane-by-plane one (cosine correlation)."""
+    spec = load_preset(preset).stages[index]
     stage = CascadeStage(spec).double()
     g = torch.Generator().manual_seed(4)
     h, w = 6, 40
@@ -119,11 +128,15 @@ def test_refining_stages_of_the_default_preset_fuse_their_volumes(index):
     center = torch.rand(1, 1, h, w, generator=g, dtype=torch.float64) * 60
     spread = torch.rand(1, 1, h, w, generator=g, dtype=torch.float64) * 12 if spec.spread else None
     hypotheses = residual_hypotheses(center, spec.planes, spec.interval, 192.0, spread)
+    if spec.candidates:
+        hypotheses = candidate_hypotheses(hypotheses, center, spec, 192.0)
+        span = (max(spec.windows) - 1) * spec.interval / spec.stride
+        assert float((hypotheses.amax(1) - hypotheses.amin(1)).max()) / spec.stride > window_taps(span)
     planes = volume_hypotheses(hypotheses, spec.upsample_planes) / spec.stride
     taps = stage.window_taps(planes)
     assert taps > 0
     if not spec.spread:
-        assert taps == window_taps((spec.volume_planes - 1) * spec.interval / spec.stride)
+        assert taps == window_taps((max(spec.windows) - 1) * spec.upsample_planes * spec.interval / spec.stride)
     volume = stage.cost_volume((feats[0], None), (feats[1], None), planes, None)
     unit = [normalize_groups(f, spec.groups) for f in feats]
     expected = _reference(unit[0], unit[1], planes, spec.groups)
