@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 
 from .candidates import neighbourhood_extremes
-from .cascade import CascadeOutput, CascadeStereo
+from .cascade import CascadeOutput, CascadeStereo, StageOutput
 from .estimator import to_tensor
 
 CPU = torch.device("cpu")
@@ -50,6 +50,81 @@ def candidate_oracle(model: CascadeStereo, left: np.ndarray, right: np.ndarray, 
     return np.where(np.isfinite(gt) & (gt > 0), nearest[0, 0].numpy(), np.nan)
 
 
+def window_holds(stage: StageOutput, truth: torch.Tensor, tolerance: float) -> torch.Tensor:
+    """Whether each of the stage's windows holds the truth (within ``tolerance`` beyond its
+    ends): truth B x 1 x H x W at full resolution -> B x windows x H x W bool."""
+    factor = truth.shape[-1] // stage.hypotheses.shape[-1]
+    holds = []
+    for window in stage.hypotheses.split(list(stage.windows), dim=1):
+        low = F.interpolate(window[:, :1], scale_factor=factor, mode="nearest")
+        high = F.interpolate(window[:, -1:], scale_factor=factor, mode="nearest")
+        holds.append((truth >= low - tolerance) & (truth <= high + tolerance))
+    return torch.cat(holds, dim=1)
+
+
+def chosen_window(scores: torch.Tensor, windows: tuple[int, ...], factor: int) -> torch.Tensor:
+    """Index of the window holding each pixel's best-scored plane: scores B x D x h x w ->
+    B x 1 x H x W (nearest-upsampled by ``factor``)."""
+    ends = torch.tensor(np.cumsum(windows)[:-1], device=scores.device)
+    index = torch.bucketize(scores.argmax(dim=1, keepdim=True), ends, right=True)
+    return F.interpolate(index.float(), scale_factor=factor, mode="nearest").long()
+
+
+@dataclass
+class CandidateChoice:
+    """How well a stage with candidate windows (``StageSpec.candidates``) chooses among them,
+    over valid pixels: where only a candidate window holds the truth (the opportunity), how
+    often the stage's scores, and the matching prior alone (the volume's mean correlation),
+    put their best plane in a window that holds it; where the own window holds the truth, how
+    often each puts it in one that does not."""
+
+    valid: int = 0
+    opportunity: int = 0
+    network_right: int = 0
+    prior_right: int = 0
+    own: int = 0
+    network_wrong: int = 0
+    prior_wrong: int = 0
+
+    def add(self, model: CascadeStereo, left: np.ndarray, right: np.ndarray, gt: np.ndarray,
+            max_disparity: float, stage: int, tolerance: float = 2.0) -> None:
+        """One pair (as ``StageCoverage.add``) at refining stage ``stage`` (from 1)."""
+        module = model.stages[stage - 1]
+        if not module.spec.candidates:
+            raise ValueError(f"stage {stage} of {model.preset.name} has no candidate windows")
+        captured: list[torch.Tensor] = []
+        hook = module.regularization.register_forward_hook(lambda _m, args, _o: captured.append(args[0]))
+        try:
+            out = network_output(model, left, right, max_disparity).stages[stage - 1]
+        finally:
+            hook.remove()
+        prior = captured[0][:, :module.spec.groups].mean(dim=1).masked_fill(out.hypotheses > max_disparity,
+                                                                             float("-inf"))
+        truth = torch.from_numpy(np.nan_to_num(gt.astype(np.float32), nan=-1.0))[None, None]
+        valid = (truth > 0) & (truth < max_disparity)
+        holds = window_holds(out, truth, tolerance)
+        own = holds[:, 1:2] & valid
+        opportunity = valid & ~holds[:, 1:2] & holds.any(dim=1, keepdim=True)
+        factor = truth.shape[-1] // out.hypotheses.shape[-1]
+        right_window = [holds.gather(1, chosen_window(s, out.windows, factor)) for s in (out.scores, prior)]
+        self.valid += int(valid.sum())
+        self.opportunity += int(opportunity.sum())
+        self.own += int(own.sum())
+        self.network_right += int((opportunity & right_window[0]).sum())
+        self.prior_right += int((opportunity & right_window[1]).sum())
+        self.network_wrong += int((own & ~right_window[0]).sum())
+        self.prior_wrong += int((own & ~right_window[1]).sum())
+
+    def rows(self) -> list[tuple[str, float, float, float]]:
+        """(pixels, share of valid pixels %, chosen by the network %, by the prior %) for the
+        opportunity (chosen right) and the own window's pixels (moved wrongly)."""
+        total = max(self.valid, 1)
+        return [("only a candidate window holds the truth: chose one that does", 100.0 * self.opportunity / total,
+                 100.0 * self.network_right / total, 100.0 * self.prior_right / total),
+                ("the own window holds it: chose one that does not", 100.0 * self.own / total,
+                 100.0 * self.network_wrong / total, 100.0 * self.prior_wrong / total)]
+
+
 @dataclass
 class StageCoverage:
     """Counts over valid pixels per stage: inside the window (any of a stage's windows, within
@@ -76,12 +151,7 @@ class StageCoverage:
             self.inside, self.bad2 = [0] * len(out.stages), [0] * len(out.stages)
         self.valid += int(valid.sum())
         for k, stage in enumerate(out.stages):
-            factor = truth.shape[-1] // stage.hypotheses.shape[-1]
-            inside = torch.zeros_like(valid)
-            for window in stage.hypotheses.split(list(stage.windows), dim=1):
-                low = F.interpolate(window[:, :1], scale_factor=factor, mode="nearest")
-                high = F.interpolate(window[:, -1:], scale_factor=factor, mode="nearest")
-                inside |= (truth >= low - tolerance) & (truth <= high + tolerance)
+            inside = window_holds(stage, truth, tolerance).any(dim=1, keepdim=True)
             self.inside[k] += int((inside & valid).sum())
             self.bad2[k] += int(((stage.full - truth).abs() > 2.0)[valid].sum())
 

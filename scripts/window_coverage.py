@@ -1,7 +1,7 @@
 """Per cascade stage: how often its hypothesis window holds the ground truth, beside its bad-2.
 
     python scripts/window_coverage.py [WEIGHTS] [--pairs 40] [--regions] [--data DIR ...]
-                                      [--oracle K [--candidates R]]
+                                      [--oracle K [--candidates R]] [--choice K]
 
 On the held-out synthetic set (512x256) and each Middlebury-2014 / KITTI-2015 folder given.
 Where a stage's coverage is well below 100 %, the
@@ -11,7 +11,9 @@ truth (where it is known) instead of on stage K-1's output: the bad-2 each stage
 would leave after a perfect stage K-1; with ``--candidates R`` it centres the window instead
 on the one of stage K-1's disparity and the lowest and highest of it within R pixels (at
 stage K's resolution) that lies nearest the truth: what a stage with those candidate windows
-(``StageSpec.candidates``) would leave if it always chose right.
+(``StageSpec.candidates``) would leave if it always chose right. ``--choice K``, for weights
+whose stage K has candidate windows, also tables how often that stage, and the matching prior
+alone, choose a window that holds the truth (``coverage.CandidateChoice``).
 """
 from __future__ import annotations
 
@@ -22,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from casstereo_core import StereoEstimator
-from casstereo_core.coverage import StageCoverage, candidate_oracle, network_output
+from casstereo_core.coverage import CandidateChoice, StageCoverage, candidate_oracle, network_output
 from casstereo_core.error_regions import REGIONS, AnalysedPair, analysis_sources, region_masks
 from casstereo_core.progress import progress
 
@@ -50,8 +52,14 @@ def main() -> int:
                         help="centre refining stage K's window on the ground truth")
     parser.add_argument("--candidates", type=int, metavar="R",
                         help="with --oracle: on the nearest of the previous disparity and its extremes within R")
+    parser.add_argument("--choice", type=int, metavar="K",
+                        help="how stage K (one with candidate windows) chooses among its windows")
     args = parser.parse_args()
     model = StereoEstimator.from_pretrained(weights=args.weights).model.eval()
+    if args.choice is not None and not (1 <= args.choice <= len(model.stages)
+                                        and model.stages[args.choice - 1].spec.candidates):
+        parser.error(f"--choice must name a stage with candidate windows; {model.preset.name} has none at "
+                     f"stage {args.choice}")
     if args.oracle is not None and not 2 <= args.oracle <= len(model.stages):
         parser.error(f"--oracle must be a refining stage, 2 to {len(model.stages)}, got {args.oracle}")
     if args.candidates is not None and (args.oracle is None or args.candidates < 1):
@@ -70,6 +78,10 @@ def main() -> int:
             masks = region_masks(p.left, p.disparity, p.occlusion) if args.regions else {}
             for name, tally in counts.items():
                 tally.add_output(out, p.disparity, p.max_disparity, mask=masks.get(name))
+        choice = CandidateChoice()
+        for p in progress(pairs if args.choice else [], desc="choice", unit="pair"):
+            p = padded(p, model.preset.input_multiple)
+            choice.add(model, p.left, p.right, p.disparity, p.max_disparity, args.choice)
         guided = "" if args.oracle is None else f", stage {args.oracle}'s window centred on the ground truth"
         if args.candidates:
             guided = (f", stage {args.oracle}'s window centred on the candidate (radius {args.candidates}) "
@@ -81,6 +93,12 @@ def main() -> int:
             print("| ---: | ---: | ---: |")
             for stage, inside, bad2 in tally.rows():
                 print(f"| {stage} | {inside:.1f} | {bad2:.1f} |")
+        if args.choice:
+            print(f"\nstage {args.choice}'s choice among its windows (% of valid pixels)\n")
+            print("| pixels | share | the stage | the matching prior alone |")
+            print("| --- | ---: | ---: | ---: |")
+            for name, share, network, prior in choice.rows():
+                print(f"| {name} | {share:.2f} | {network:.2f} | {prior:.2f} |")
         print()
     return 0
 

@@ -297,6 +297,31 @@ def test_window_oracle_centres_a_refining_stage_on_the_truth():
         network_output(model, sample.left, sample.right, 192.0, oracle=(1, gt))
 
 
+def test_candidate_choice_counts_where_the_stage_takes_a_candidate():
+    """With the candidate head's bias far down the stage never leaves its own window (never
+    right on the opportunity, never wrong where the own window holds the truth); far up it
+    always does; the matching prior's counts do not depend on the head."""
+    from casstereo_core.coverage import CandidateChoice
+    from casstereo_core.data import heldout_set
+    model = build_model(load_preset("light_cas_candidates")).eval()
+    sample = heldout_set(1, 64, 128, 192.0)[0]
+    head = model.stages[2].regularization.candidate_scoring.head
+    tallies = {}
+    for bias in (-1e4, 1e4):
+        torch.nn.init.constant_(head.bias, bias)
+        tallies[bias] = CandidateChoice()
+        tallies[bias].add(model, sample.left, sample.right, sample.disparity, 192.0, 3)
+    shut, open_ = tallies[-1e4], tallies[1e4]
+    gt = np.nan_to_num(sample.disparity)
+    assert shut.valid == int(((gt > 0) & (gt < 192.0)).sum())
+    assert shut.opportunity > 0 and shut.opportunity + shut.own <= shut.valid
+    assert shut.network_right == 0 and shut.network_wrong == 0
+    assert open_.network_wrong > 0 and 0 < open_.network_right <= open_.opportunity
+    assert (shut.prior_right, shut.prior_wrong) == (open_.prior_right, open_.prior_wrong)
+    with pytest.raises(ValueError, match="stage 2 of light_cas_candidates has no candidate windows"):
+        shut.add(model, sample.left, sample.right, sample.disparity, 192.0, 2)
+
+
 def test_error_regions_script_tables_network_and_sgbm(tmp_path):
     from test_evaluate import textured_pair, write_middlebury_scene
     write_middlebury_scene(tmp_path / "mb" / "Alpha", textured_pair("Alpha", 64, 128, 12, 1), ndisp=40)
