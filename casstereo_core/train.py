@@ -120,9 +120,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="train with the preset's single-modal regression, as inference runs "
                              "(default: training regresses over all planes)")
     parser.add_argument("--train-only", default="",
-                        help="train only these modules of the network, the rest frozen as --init gives it: "
-                             "refinement, volume_filter (every stage's) or a module's qualified name "
-                             "such as stages.2 (the third stage)")
+                        help="train only these modules of the network (comma-separated), the rest frozen "
+                             "as --init gives it: refinement, volume_filter (every stage's), "
+                             "candidate_scoring or a module's qualified name such as stages.2 (the third "
+                             "stage) or features.levels.2 (its features)")
     parser.add_argument("--device", default="auto")
     parser.add_argument("--precision", default="fp32", choices=["fp32", "bf16"],
                         help="bf16: the network's forward pass under bf16 autocast, weights, loss and "
@@ -147,15 +148,16 @@ def channels_last_2d(model: CascadeStereo) -> CascadeStereo:
 
 
 def trained_modules(model: CascadeStereo, train_only: str) -> list[str]:
-    """Qualified names of the modules ``--train-only`` trains: the one of that qualified name
-    (e.g. "stages.2") or all called ``train_only`` (the refinement, every stage's volume
-    filter); none without it."""
-    if not train_only:
-        return []
-    names = [name for name, _ in model.named_modules()
-             if name == train_only or (not train_only.isdigit() and name.rsplit(".", 1)[-1] == train_only)]
-    if not names:
-        raise ValueError(f"--train-only {train_only}: preset {model.preset.name} has no {train_only}")
+    """Qualified names of the modules ``--train-only`` trains, for each comma-separated
+    entry: the one of that qualified name (e.g. "stages.2") or all called so (the refinement,
+    every stage's volume filter); none without it."""
+    names: list[str] = []
+    for entry in filter(None, train_only.split(",")):
+        found = [name for name, _ in model.named_modules()
+                 if name == entry or (not entry.isdigit() and name.rsplit(".", 1)[-1] == entry)]
+        if not found:
+            raise ValueError(f"--train-only {entry}: preset {model.preset.name} has no {entry}")
+        names += found
     return names
 
 

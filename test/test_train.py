@@ -164,13 +164,15 @@ def test_candidates_are_added_to_trained_weights_and_trained_alone(tmp_path, cap
     assert all(torch.equal(a[k], b[k]) for k in a) and any(".candidate_scoring." in k for k in b)
 
 
-def test_one_stage_trains_alone(tmp_path, capsys):
-    """--train-only stages.2 (a module's qualified name) moves the third stage alone."""
-    a = load_file(str(_trained_alone(tmp_path, "light_cas", "stages.2")))
+def test_the_third_stage_and_its_features_train_alone(tmp_path, capsys):
+    """--train-only stages.2,features.levels.2 (qualified names) moves the third stage and
+    its feature level, nothing else; an unknown entry is named."""
+    a = load_file(str(_trained_alone(tmp_path, "light_cas", "stages.2,features.levels.2")))
     b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)["model"]
-    assert all(torch.equal(a[k], b[k]) for k in a if not k.startswith("stages.2."))
-    assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("stages.2."))
-    assert _train(tmp_path / "c", "--train-only", "stages.7", "--stop-after", "0") == 2
+    moved = ("stages.2.", "features.levels.2.")
+    assert all(torch.equal(a[k], b[k]) for k in a if not k.startswith(moved))
+    assert all(any(not torch.equal(a[k], b[k]) for k in a if k.startswith(m)) for m in moved)
+    assert _train(tmp_path / "c", "--train-only", "stages.2,stages.7", "--stop-after", "0") == 2
     assert "--train-only stages.7: preset light_cas has no stages.7" in capsys.readouterr().err
 
 
