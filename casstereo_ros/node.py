@@ -7,8 +7,8 @@ is loaded before it is accepted) and then applied without restarting.
 """
 from __future__ import annotations
 
-import gc
 import posixpath
+import signal
 import sys
 import threading
 import time
@@ -25,6 +25,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from rclpy.qos_overriding_options import QoSOverridingOptions
+from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
@@ -38,6 +39,7 @@ from .pipeline import (IMAGE_STREAMS, INPUT_ERROR_KINDS, OUTPUT_TYPES, STREAMS, 
 LOG_THROTTLE_S = 5.0     # one log line per problem kind per this period
 MISSING_INFO_S = 2.0     # images for this long without their camera_info: missing_camera_info
 WORKER_JOIN_S = 1.5      # at shutdown, wait this long for a frame in flight
+SPIN_PERIOD_S = 0.1      # the spin loop looks for SIGINT/SIGTERM this often
 OUTPUT_QOS = QoSProfile(depth=5)
 
 
@@ -299,8 +301,12 @@ class StereoNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Run stereo_node until SIGINT/SIGTERM; 1 if it cannot start (one log line, no traceback)."""
-    rclpy.init(args=args)
+    """Run stereo_node until SIGINT/SIGTERM; 1 if it cannot start (one log line, no traceback).
+
+    The signals only set a flag that the spin loop checks every ``SPIN_PERIOD_S``: rclpy's own
+    handlers raise KeyboardInterrupt wherever the main thread is, which can leave a
+    half-built rclpy task whose finaliser prints a traceback at exit."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = StereoNode()
     except StartupError as exc:
@@ -309,19 +315,20 @@ def main(args: list[str] | None = None) -> int:
         return 1
     executor = SingleThreadedExecutor()
     executor.add_node(node)
+    stopping = threading.Event()
+    previous = {s: signal.signal(s, lambda _signum, _frame: stopping.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
+        while not stopping.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_PERIOD_S)
+    except ExternalShutdownException:
         pass
-    except Exception:
-        if rclpy.ok():
-            raise
-        # SIGINT/SIGTERM shut the context down while the executor was taking a message
     finally:
         node.stop()
         node.destroy_node()
         rclpy.try_shutdown()
-    gc.collect()  # free that interrupted rclpy task now, not noisily at interpreter exit
+        for s, handler in previous.items():
+            if handler is not None:
+                signal.signal(s, handler)
     return 0
 
 
