@@ -78,9 +78,9 @@ class CascadeStage(nn.Module):
         without neighbour spread have a fixed width; spread ones are measured (not in an
         exported graph)."""
         spec = self.spec
-        windows = self.volume_windows(planes)
         if not spec.groups:
             return 0
+        windows = self.volume_windows(planes)
         if not spec.spread:
             span = (max(w.shape[1] for w in windows) - 1) * spec.upsample_planes * spec.interval / spec.stride
         elif torch.onnx.is_in_onnx_export():
