@@ -15,7 +15,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from casstereo_core.data import StereoSample, heldout_set, render_pair  # noqa: E402
+from casstereo_core.data import SCENE_SETS, StereoSample, heldout_set, render_pair  # noqa: E402
 
 
 def colourise_disparity(sample: StereoSample, max_disparity: float) -> np.ndarray:
@@ -45,13 +45,16 @@ def main() -> None:
     parser.add_argument("--width", type=int, default=512)
     parser.add_argument("--max-disparity", type=float, default=192.0)
     parser.add_argument("--clean", action="store_true", help="no camera effects or augmentation")
+    parser.add_argument("--scenes", default="full", choices=sorted(SCENE_SETS),
+                        help="scene set, as casstereo train --scenes")
     parser.add_argument("--heldout", action="store_true", help="show the held-out set instead")
     args = parser.parse_args()
     if args.heldout:
         samples = heldout_set(args.count, args.height, args.width, args.max_disparity)
     else:
         samples = [render_pair(args.first_seed + i, args.height, args.width, args.max_disparity,
-                               augment=not args.clean) for i in range(args.count)]
+                               config=SCENE_SETS[args.scenes], augment=not args.clean)
+                   for i in range(args.count)]
     rows = [grid_row(s, args.max_disparity) for s in samples]
     spacer = np.full((4, rows[0].shape[1], 3), 255, np.uint8)
     grid = np.vstack([part for row in rows for part in (row, spacer)][:-1])

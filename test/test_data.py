@@ -76,6 +76,7 @@ def test_shapes_dtypes_and_disparity_range(height: int, width: int, max_disparit
     (SceneConfig(p_room=1.0, p_near_background=1.0, p_beyond_range=1.0, p_small_range=0.0), 48, 96, 48.0),
     (SceneConfig(p_room=1.0, p_near_background=1.0), 40, 80, 1000.0),
     (SceneConfig(p_thin=1.0), 8, 300, 100.0),
+    (SceneConfig(p_thin=0.0, p_lattice=1.0), 48, 96, 48.0),
 ])
 def test_extreme_configs_leave_no_holes(config: SceneConfig, height: int, width: int, max_disparity: float) -> None:
     for seed in range(10):
@@ -96,6 +97,24 @@ def test_simple_scene_set_stays_in_half_the_range() -> None:
     assert max(simple) <= 0.5 * 64 + 1e-3
     assert np.mean(simple) < np.mean([render_pair(seed, 40, 80, 64.0, augment=False).disparity.max()
                                       for seed in range(40)])
+
+
+def test_lattices_show_the_scene_behind_between_their_bars() -> None:
+    one = dict(object_count=(1, 1), object_size=(0.6, 0.8), p_room=0.0, p_thin=0.0, p_textureless=0.0)
+    lattice, solid = SceneConfig(p_lattice=1.0, **one), SceneConfig(**one)
+    h, w = 128, 256
+    jumps, errors = {}, {}
+    for name, config in (("lattice", lattice), ("solid", solid)):
+        counts, colour = [], []
+        for seed in range(16):
+            s = render_pair(seed, h, w, MAX_D, config=config, augment=False)
+            counts.append((np.abs(np.diff(s.disparity, axis=1)) > 1.0).sum() / h)
+            core = cv2.erode((~s.occlusion).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+            colour.append(_colour_error(s)[core].mean())
+        jumps[name], errors[name] = np.mean(counts), np.mean(colour)  # depth steps per row
+    assert jumps["lattice"] > 4 * jumps["solid"], jumps
+    # the views agree on the bars as on solid surfaces (the backgrounds' textures set the level)
+    assert errors["lattice"] < 1.5 * errors["solid"] + 0.5, errors
 
 
 def test_right_view_matches_left_at_visible_pixels_only(clean_samples: list[StereoSample]) -> None:

@@ -42,6 +42,8 @@ class SceneConfig:
     p_near_background: chance the background is near (large disparity) rather than far.
     p_thin / p_curved / p_holes: per-object chances of a thin bar or wire, a curved
         surface, a shape with holes.
+    p_lattice: per-object chance of a lattice (a grille, fence, shelf frame, chair back or
+        spoked wheel): one surface of many bars with the scene behind seen between them.
     p_textureless: per-layer chance of a flat, textureless surface (walls get 2.5x).
     p_small_range / p_beyond_range: chances that the scene's maximum disparity is drawn
         from small_range or from (1, beyond_factor) (fractions of max_disparity) instead of
@@ -56,6 +58,7 @@ class SceneConfig:
     p_thin: float = 0.15
     p_curved: float = 0.25
     p_holes: float = 0.2
+    p_lattice: float = 0.0
     p_textureless: float = 0.12
     p_small_range: float = 0.15
     p_beyond_range: float = 0.05
@@ -90,10 +93,14 @@ class SceneConfig:
 
 # Curriculum levels (Mayer et al.: simple scenes first, then the full generator). "simple":
 # few objects, rare rooms, thin structures, holes and flat patches, and at most half the range.
+# "lattices": the full generator with a fifth of the objects lattices, the see-through
+# structures (chairs, shelves, railings, wheels) where a coarse stage merges foreground and
+# background; training only, the held-out set stays "full".
 SCENE_SETS = {
     "simple": SceneConfig(object_count=(2, 8), p_room=0.2, p_thin=0.05, p_holes=0.05, p_textureless=0.03,
                           p_small_range=0.1, p_beyond_range=0.0, main_range=(0.1, 0.5)),
     "full": SceneConfig(),
+    "lattices": SceneConfig(p_lattice=0.2),
 }
 
 
@@ -424,6 +431,69 @@ def _thin_layer(rng: np.random.Generator, background: list[Plane], w: int, h: in
     return make_layer(x0, y0, field, texture, plane, None, d_c, float(rng.random()))
 
 
+def _ring_field(h: int, w: int, centre: np.ndarray, radius: float, width: float) -> np.ndarray:
+    """Field (h, w) of a circle's rim of the given width; edge at 0.5."""
+    xs = np.arange(w, dtype=np.float32)[None, :] - np.float32(centre[0])
+    ys = np.arange(h, dtype=np.float32)[:, None] - np.float32(centre[1])
+    return 0.5 + (np.float32(width / 2) - np.abs(np.sqrt(xs * xs + ys * ys) - np.float32(radius)))
+
+
+def _lattice_field(rng: np.random.Generator, size: float) -> np.ndarray:
+    """Coverage field (n, n), n = ceil(size), of bars with gaps: a grid of one or two
+    directions of parallel bars in a frame (grille, fence, shelf, slatted back, optionally
+    crossed diagonally), or a wheel (rim, hub and spokes)."""
+    n = max(8, int(np.ceil(size)))
+    bar = float(np.clip(rng.uniform(0.015, 0.06) * n, 1.5, 12.0))
+    field = np.full((n, n), -np.inf, np.float32)
+    if rng.random() < 0.3:
+        centre, radius = np.array([n / 2.0, n / 2.0]), n / 2.0 - bar
+        field = np.maximum(field, _ring_field(n, n, centre, radius, bar))
+        field = np.maximum(field, _ring_field(n, n, centre, 0.0, 2.5 * bar))
+        spokes = int(rng.integers(5, 37))
+        start = rng.uniform(0.0, 2 * np.pi)
+        for k in range(spokes):
+            angle = start + 2 * np.pi * k / spokes
+            tip = centre + radius * np.array([np.cos(angle), np.sin(angle)])
+            field = np.maximum(field, _segment_field(n, n, centre, tip, max(1.0, 0.4 * bar)))
+        return field
+    tilt = rng.normal(0.0, 0.1)
+    directions = [tilt] if rng.random() < 0.5 else [tilt, tilt + np.pi / 2]
+    gap = bar * rng.uniform(1.5, 6.0) + 3.0
+    centre = np.array([n / 2.0, n / 2.0])
+    for theta in directions:
+        along = np.array([np.cos(theta), np.sin(theta)])
+        across = np.array([-along[1], along[0]])
+        for offset in np.arange(-n / 2 + bar, n / 2 - bar + 1e-6, bar + gap):
+            middle = centre + across * offset
+            field = np.maximum(field, _segment_field(n, n, middle - along * n, middle + along * n, bar))
+    if rng.random() < 0.3:
+        for a, b in (([0, 0], [n, n]), ([0, n], [n, 0])):
+            field = np.maximum(field, _segment_field(n, n, np.array(a, float), np.array(b, float), bar))
+    frame = 0.5 + (np.float32(bar) - np.minimum.reduce(np.meshgrid(
+        np.minimum(np.arange(n), n - 1 - np.arange(n)), np.minimum(np.arange(n), n - 1 - np.arange(n)))))
+    return np.maximum(field, frame.astype(np.float32))
+
+
+def _lattice_layer(rng: np.random.Generator, config: SceneConfig, background: list[Plane],
+                   w: int, h: int, d_max: float, scale: float) -> Layer:
+    """Slanted planar lattice (``_lattice_field``), mostly plain coloured, stretched to an aspect."""
+    lo, hi = config.object_size
+    size = min(h, w) * scale * float(np.exp(rng.uniform(np.log(max(lo, 0.15)), np.log(max(hi, 0.15)))))
+    field = _lattice_field(rng, size)
+    aspect = 2.0 ** rng.uniform(-1.0, 1.0)
+    pw, ph = max(8, int(round(size * np.sqrt(aspect)))), max(8, int(round(size / np.sqrt(aspect))))
+    field = cv2.resize(field, (pw, ph), interpolation=cv2.INTER_LINEAR)
+    cx = rng.uniform(-0.1, 1.1) * w + rng.uniform(0, 0.5) * d_max
+    cy = rng.uniform(-0.1, 1.1) * h
+    x0, y0 = int(round(cx - pw / 2)), int(round(cy - ph / 2))
+    d_c = _object_disparity(rng, background, cx, cy, w, h, d_max)
+    max_a = _MAX_SLOPE_X * 2 / 3
+    a, b = (rng.uniform(-max_a, max_a), rng.uniform(-0.6, 0.6)) if rng.random() < 0.7 else (0.0, 0.0)
+    plane, _ = _fit_range((a, b, d_c - a * cx - b * cy), None, x0, y0, ph, pw, d_max)
+    texture = random_texture(rng, ph, pw + 1, scale, _P_FLAT_THIN)
+    return make_layer(x0, y0, field, texture, plane, None, d_c, float(rng.random()))
+
+
 def _shape_layer(rng: np.random.Generator, config: SceneConfig, background: list[Plane],
                  w: int, h: int, d_max: float, scale: float) -> Layer:
     """Slanted (optionally curved) surface cut by a random shape."""
@@ -456,6 +526,8 @@ def build_layers(rng: np.random.Generator, config: SceneConfig, height: int, wid
     for _ in range(count):
         if rng.random() < config.p_thin:
             objects.append(_thin_layer(rng, background, width, height, d_max, scale))
+        elif config.p_lattice and rng.random() < config.p_lattice:
+            objects.append(_lattice_layer(rng, config, background, width, height, d_max, scale))
         else:
             objects.append(_shape_layer(rng, config, background, width, height, d_max, scale))
     return layers + sorted(objects, key=lambda layer: layer.order)
