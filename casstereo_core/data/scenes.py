@@ -469,9 +469,8 @@ def _lattice_field(rng: np.random.Generator, size: float) -> np.ndarray:
     if rng.random() < 0.3:
         for a, b in (([0, 0], [n, n]), ([0, n], [n, 0])):
             field = np.maximum(field, _segment_field(n, n, np.array(a, float), np.array(b, float), bar))
-    frame = 0.5 + (np.float32(bar) - np.minimum.reduce(np.meshgrid(
-        np.minimum(np.arange(n), n - 1 - np.arange(n)), np.minimum(np.arange(n), n - 1 - np.arange(n)))))
-    return np.maximum(field, frame.astype(np.float32))
+    inset = np.minimum(np.arange(n), n - 1 - np.arange(n)).astype(np.float32)  # to the nearest side
+    return np.maximum(field, 0.5 + np.float32(bar) - np.minimum.outer(inset, inset))
 
 
 def _lattice_layer(rng: np.random.Generator, config: SceneConfig, background: list[Plane],
