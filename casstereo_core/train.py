@@ -109,7 +109,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "a first curriculum phase)")
     parser.add_argument("--scenes", default="full", choices=["simple", "full", "lattices"],
                         help="scene generator level (simple: a first curriculum phase; lattices: "
-                             "full with a fifth of the objects see-through lattices)")
+                             "full with a fifth of the non-bar objects see-through lattices)")
     parser.add_argument("--low-noise", type=float, default=0.0,
                         help="share of training pairs with a quarter of the sensor noise (a well-lit, "
                              "low-gain camera, like the DSLR-made Middlebury scenes; 0: all at the "

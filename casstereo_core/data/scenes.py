@@ -93,9 +93,9 @@ class SceneConfig:
 
 # Curriculum levels (Mayer et al.: simple scenes first, then the full generator). "simple":
 # few objects, rare rooms, thin structures, holes and flat patches, and at most half the range.
-# "lattices": the full generator with a fifth of the objects lattices, the see-through
-# structures (chairs, shelves, railings, wheels) where a coarse stage merges foreground and
-# background; training only, the held-out set stays "full".
+# "lattices": the full generator with a fifth of the objects other than thin bars made
+# lattices, the see-through structures (chairs, shelves, railings, wheels) where a coarse stage
+# merges foreground and background; training only, the held-out set stays "full".
 SCENE_SETS = {
     "simple": SceneConfig(object_count=(2, 8), p_room=0.2, p_thin=0.05, p_holes=0.05, p_textureless=0.03,
                           p_small_range=0.1, p_beyond_range=0.0, main_range=(0.1, 0.5)),
