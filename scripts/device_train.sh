@@ -13,16 +13,19 @@
 # PRESET=light_cas_hybrid the cascade and the 1/4 stage's 3D volume filter together, the same way.
 # PRESET=light_cas_candidates the cascade and the 1/2 stage's candidate scoring together (on the
 # CPU only the scoring alone was trained, and it gained; TRAIN_ONLY=candidate_scoring does that).
+# SCENES=lattices adds the see-through lattices to the training scenes (casstereo train --scenes;
+# on the CPU a 1500-step fine-tune with them did not help, see the README).
 # Usage there: MINUTES=8 bash scripts/device_train.sh
 set -euo pipefail
 export PYTHONUNBUFFERED=1 PYTHONPATH="$PWD"
 minutes=${MINUTES:-8}
 preset=${PRESET:-light_cas}
+scenes=${SCENES:-full}
 train_only=${TRAIN_ONLY:+--train-only $TRAIN_ONLY}
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 python3 -m casstereo_core.cli train --preset "$preset" --device cuda \
   --init casstereo_core/weights/light_cas.safetensors --out "$OUT/run" \
-  --batch 16 --crop 384x768 --steps 3000 --warmup 500 --lr 3e-4 --seed 500000000 \
+  --batch 16 --crop 384x768 --steps 3000 --warmup 500 --lr 3e-4 --seed 500000000 --scenes "$scenes" \
   --minutes "$minutes" --checkpoint-minutes 2 --workers 14 --val-pairs 16 --precision bf16 \
   --distribution-loss 0.5 --single-modal $train_only
 rm -f "$OUT/run/checkpoint.pt"   # too large to come back; the weights and log do
