@@ -1,4 +1,5 @@
 """`casstereo train`: real short runs, exact resume, checkpoint errors, interruption."""
+import argparse
 import json
 import os
 import signal
@@ -12,7 +13,8 @@ import torch
 from safetensors.torch import load_file
 
 from casstereo_core.cli import main
-from casstereo_core.train import data_workers
+from casstereo_core.data import SCENE_SETS
+from casstereo_core.train import add_arguments, data_workers
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ["--crop", "64x128", "--batch", "1", "--val-pairs", "1", "--workers", "0", "--warmup", "2"]
@@ -251,3 +253,11 @@ def test_data_workers_default_to_the_training_process_on_a_cpu_without_spare_cor
             assert data_workers(None, cpu) == 1
     finally:
         torch.set_num_threads(threads)
+
+
+def test_scenes_choices_are_the_scene_sets() -> None:
+    # train.py lists them by hand so that building the CLI does not import the generator
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    scenes = next(a for a in parser._actions if a.dest == "scenes")
+    assert sorted(scenes.choices) == sorted(SCENE_SETS)
