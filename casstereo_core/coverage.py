@@ -50,6 +50,18 @@ def candidate_oracle(model: CascadeStereo, left: np.ndarray, right: np.ndarray, 
     return np.where(np.isfinite(gt) & (gt > 0), nearest[0, 0].numpy(), np.nan)
 
 
+def upsampling_oracle(stage: StageOutput, truth: torch.Tensor) -> torch.Tensor:
+    """The stage's full-resolution disparity had its upsampling chosen, at each pixel, the one
+    of the 3x3 stage-resolution neighbours (those ``ConvexUpsampler`` mixes) nearest the truth:
+    the bad-2 no better-informed upsampling of this stage could go below.
+    truth: B x 1 x H x W at full resolution (invalid pixels any value) -> B x 1 x H x W."""
+    b, _, h, w = stage.disparity.shape
+    factor = truth.shape[-1] // w
+    neighbours = F.unfold(F.pad(stage.disparity, (1, 1, 1, 1), mode="replicate"), 3).view(b, 9, h, w)
+    neighbours = F.interpolate(neighbours, scale_factor=factor, mode="nearest")
+    return neighbours.gather(1, (neighbours - truth).abs().argmin(dim=1, keepdim=True))
+
+
 def window_holds(stage: StageOutput, truth: torch.Tensor, tolerance: float) -> torch.Tensor:
     """Whether each of the stage's windows holds the truth (within ``tolerance`` beyond its
     ends): truth B x 1 x H x W at full resolution -> B x windows x H x W bool."""
@@ -128,11 +140,12 @@ class CandidateChoice:
 @dataclass
 class StageCoverage:
     """Counts over valid pixels per stage: inside the window (any of a stage's windows, within
-    tolerance), bad-2."""
+    tolerance), bad-2, and bad-2 of its ``upsampling_oracle``."""
 
     valid: int = 0
     inside: list[int] = field(default_factory=list)
     bad2: list[int] = field(default_factory=list)
+    upsampled: list[int] = field(default_factory=list)
 
     def add(self, model: CascadeStereo, left: np.ndarray, right: np.ndarray, gt: np.ndarray,
             max_disparity: float, tolerance: float = 2.0) -> None:
@@ -148,15 +161,16 @@ class StageCoverage:
         if mask is not None:
             valid &= torch.from_numpy(mask)[None, None]
         if not self.inside:
-            self.inside, self.bad2 = [0] * len(out.stages), [0] * len(out.stages)
+            self.inside, self.bad2, self.upsampled = ([0] * len(out.stages) for _ in range(3))
         self.valid += int(valid.sum())
         for k, stage in enumerate(out.stages):
             inside = window_holds(stage, truth, tolerance).any(dim=1, keepdim=True)
             self.inside[k] += int((inside & valid).sum())
             self.bad2[k] += int(((stage.full - truth).abs() > 2.0)[valid].sum())
+            self.upsampled[k] += int(((upsampling_oracle(stage, truth) - truth).abs() > 2.0)[valid].sum())
 
-    def rows(self) -> list[tuple[int, float, float]]:
-        """(stage, coverage %, bad-2 %) per stage."""
+    def rows(self) -> list[tuple[int, float, float, float]]:
+        """(stage, coverage %, bad-2 %, upsampling oracle's bad-2 %) per stage."""
         total = max(self.valid, 1)
-        return [(k + 1, 100.0 * i / total, 100.0 * b / total)
-                for k, (i, b) in enumerate(zip(self.inside, self.bad2))]
+        return [(k + 1, 100.0 * i / total, 100.0 * b / total, 100.0 * u / total)
+                for k, (i, b, u) in enumerate(zip(self.inside, self.bad2, self.upsampled))]

@@ -14,6 +14,10 @@ stage K's resolution) that lies nearest the truth: what a stage with those candi
 (``StageSpec.candidates``) would leave if it always chose right. ``--choice K``, for weights
 whose stage K has candidate windows, also tables how often that stage, and the matching prior
 alone, choose a window that holds the truth (``coverage.CandidateChoice``).
+
+The last column bounds each stage's upsampling: its bad-2 had every full-resolution pixel
+taken the one of the 3x3 neighbours that the convex upsampling mixes nearest the truth
+(``coverage.upsampling_oracle``).
 """
 from __future__ import annotations
 
@@ -89,10 +93,11 @@ def main() -> int:
         print(f"{title}, {args.weights or 'shipped weights'}{guided}")
         for name, tally in counts.items():
             print(f"\n{name}\n")
-            print("| stage | GT inside the window (+-2 px), % | bad-2 of the stage's output, % |")
-            print("| ---: | ---: | ---: |")
-            for stage, inside, bad2 in tally.rows():
-                print(f"| {stage} | {inside:.1f} | {bad2:.1f} |")
+            print("| stage | GT inside the window (+-2 px), % | bad-2 of the stage's output, % "
+                  "| bad-2, upsampling choosing the best of 3x3, % |")
+            print("| ---: | ---: | ---: | ---: |")
+            for stage, inside, bad2, upsampled in tally.rows():
+                print(f"| {stage} | {inside:.1f} | {bad2:.1f} | {upsampled:.1f} |")
         if args.choice:
             print(f"\nstage {args.choice}'s choice among its windows (% of valid pixels)\n")
             print("| pixels | share | the stage | the matching prior alone |")

@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 import casstereo_core
 from casstereo_core import StereoEstimator
@@ -262,7 +263,26 @@ def test_window_coverage_counts_any_window_but_not_the_gaps_between():
     stage = StageOutput(full, full, torch.full((1, 10, 1, 4), 0.1), planes, [], torch.zeros(1, 10, 1, 4), (3, 4, 3))
     counts = StageCoverage()
     counts.add_output(CascadeOutput([stage], full, full), gt, 192.0)
-    assert counts.rows() == [(1, 75.0, 0.0)]
+    assert counts.rows() == [(1, 75.0, 0.0, 0.0)]
+
+
+def test_upsampling_oracle_takes_the_3x3_neighbour_nearest_the_truth():
+    """At half resolution [[10, 20, 40]], full-resolution truths are reached through the
+    neighbours the convex upsampling mixes (a 20 in the 10's block, a 10 in the 20's), not from
+    two blocks away (the 10's block cannot reach 40), and beside the nearest value a pixel keeps
+    its error; StageCoverage counts the oracle's bad-2."""
+    from casstereo_core.cascade import CascadeOutput, StageOutput
+    from casstereo_core.coverage import StageCoverage, upsampling_oracle
+    half = torch.tensor([[[[10.0, 20.0, 40.0]]]])
+    truth = torch.tensor([[[[10.0, 20.0, 10.0, 25.0, 40.0, 40.0],
+                            [40.0, 10.0, 20.0, 20.0, 20.0, 31.0]]]])
+    full = F.interpolate(half, scale_factor=2, mode="nearest")
+    stage = StageOutput(half, full, torch.ones(1, 1, 1, 3), half, [], torch.zeros(1, 1, 1, 3), (1,))
+    chosen = upsampling_oracle(stage, truth)
+    assert chosen.tolist() == [[[[10.0, 20.0, 10.0, 20.0, 40.0, 40.0], [20.0, 10.0, 20.0, 20.0, 20.0, 40.0]]]]
+    counts = StageCoverage()
+    counts.add_output(CascadeOutput([stage], full, full), truth[0, 0].numpy(), 192.0, tolerance=100.0)
+    assert counts.rows() == [(1, 100.0, 100.0 * 6 / 12, 100.0 * 3 / 12)]
 
 
 def test_window_oracle_centres_a_refining_stage_on_the_truth():
