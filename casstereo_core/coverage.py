@@ -51,9 +51,9 @@ def candidate_oracle(model: CascadeStereo, left: np.ndarray, right: np.ndarray, 
 
 
 def upsampling_oracle(stage: StageOutput, truth: torch.Tensor) -> torch.Tensor:
-    """The stage's full-resolution disparity had its upsampling chosen, at each pixel, the one
-    of the 3x3 stage-resolution neighbours (those ``ConvexUpsampler`` mixes) nearest the truth:
-    the bad-2 no better-informed upsampling of this stage could go below.
+    """The stage's full-resolution disparity if its upsampling chose, at each pixel, the one of
+    the 3x3 stage-resolution neighbours (those ``ConvexUpsampler`` mixes) nearest the truth:
+    a bad-2 that no better-informed choice among them could go below.
     truth: B x 1 x H x W at full resolution (invalid pixels any value) -> B x 1 x H x W."""
     b, _, h, w = stage.disparity.shape
     factor = truth.shape[-1] // w
