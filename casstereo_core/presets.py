@@ -142,9 +142,10 @@ class Preset:
                                                       for s in self.stages))
 
     def same_network(self, other: Preset) -> bool:
-        """Equal but for inference settings (``single_modal_radius``): the same weights
-        train and load either way."""
-        return self.over_all_planes() == other.over_all_planes()
+        """Equal but for inference settings (``single_modal_radius``) and the description:
+        the same weights train and load either way."""
+        return (dataclasses.replace(self.over_all_planes(), description="")
+                == dataclasses.replace(other.over_all_planes(), description=""))
 
     def cascade(self) -> Preset:
         """The cascade alone: no refinement, name, description or loss weights (what weights

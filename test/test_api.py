@@ -33,6 +33,17 @@ def test_from_preset_is_untrained(raw):
     assert raw.trained is False and raw.preset.name == "light_cas" and raw.device.type == "cpu"
 
 
+@pytest.mark.parametrize("preset", sorted(f.stem for f in shipped_weights("light_cas").parent.glob("*.safetensors")))
+def test_shipped_weights_load_by_their_preset_and_match_a_shifted_pair(preset):
+    """Each preset with shipped weights loads them by name alone, records their evaluation,
+    and recovers a textured pair's uniform shift to within half a pixel on most pixels."""
+    estimator = StereoEstimator.from_pretrained(preset=preset)
+    assert estimator.trained and estimator.preset.name == preset and "evaluation" in estimator.metadata
+    left, right = _pair(128, 192, seed=3, shift=6)
+    disparity = estimator.predict(left, right).disparity[:, 24:-8]
+    assert np.mean(np.abs(disparity - 6.0) < 0.5) > 0.9
+
+
 def test_from_pretrained_without_weights_names_the_missing_file():
     assert not shipped_weights("gwcnet").exists()
     with pytest.raises(WeightsError, match=r"no shipped weights for preset 'gwcnet'.*gwcnet\.safetensors"):

@@ -98,6 +98,14 @@ def test_single_modal_radius_is_an_inference_setting():
     assert not other.same_network(light)
 
 
+def test_a_description_does_not_make_another_network():
+    """Weights saved before a preset's description was reworded still load and resume."""
+    import dataclasses
+    light = load_preset("light_cas")
+    assert dataclasses.replace(light, description="reworded").same_network(light)
+    assert not dataclasses.replace(light, max_disparity=96.0).same_network(light)
+
+
 def test_refinement_is_part_of_the_network_and_survives_json():
     from casstereo_core.presets import preset_from_json
     light, refined = load_preset("light_cas"), load_preset("light_cas_refine")

@@ -1,8 +1,8 @@
 name: light_cas_candidates
 description: >-
   light_cas whose last stage also searches two small windows at the lowest and highest 1/4-stage
-  disparity within 3 pixels (at 1/2), the surfaces beside a depth edge (an experiment; no
-  weights ship for it).
+  disparity within 3 pixels (at 1/2), the surfaces beside a depth edge; more accurate than
+  light_cas, about 1.3x its time on a CPU (its weights ship; light_cas stays the default).
 backbone: light
 max_disparity: 192
 stages:
