@@ -207,6 +207,12 @@ class CascadeStereo(nn.Module):
         self.stages = nn.ModuleList(stages)
         self.refinement = refinement
 
+    def set_edge_spread(self, spread: float | None) -> None:
+        """Every stage's upsampling takes the mode at depth edges wider than ``spread`` px at
+        inference (``ConvexUpsampler``); None blends everywhere."""
+        for stage in self.stages:
+            stage.upsampler.edge_spread = spread
+
     def check_max_disparity(self, max_disparity: float | torch.Tensor | None) -> float | torch.Tensor:
         """The preset's range when None; a number above it is refused. A 0-d tensor passes
         unchecked (it stays a graph input when the network is exported)."""

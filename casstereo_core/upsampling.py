@@ -1,9 +1,14 @@
-"""Learned convex upsampling of a low-resolution disparity to full resolution."""
+"""Learned convex upsampling of a low-resolution disparity to full resolution, with a mode
+pick at depth edges at inference."""
 from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+# Chosen on the tuning pairs (scripts/upsampling_settings.py), never on held-out or real ones.
+EDGE_SPREAD = 3.0  # px: weighted mean |neighbour - blend| above which a fine pixel is on a depth edge
+MODE_RADIUS = 1.0  # px: neighbours this close to one another support the same surface
 
 
 class ConvexUpsampler(nn.Module):
@@ -11,11 +16,18 @@ class ConvexUpsampler(nn.Module):
 
     The weights come from the stage's left features (RAFT-style). Disparities are in
     full-resolution pixels already, so values are combined without rescaling.
+
+    At inference (eval mode) a pixel whose weighted neighbours spread by more than
+    ``edge_spread`` px straddles a depth edge, where any blend lies between the surfaces and
+    fits neither: it takes the neighbour with the most weight within ``MODE_RADIUS`` of it
+    instead (the upsampling counterpart of single-modal regression). ``edge_spread = None``
+    blends everywhere; training always blends.
     """
 
     def __init__(self, in_channels: int, factor: int, hidden: int = 32) -> None:
         super().__init__()
         self.factor = factor
+        self.edge_spread: float | None = EDGE_SPREAD
         self.mask = nn.Sequential(
             nn.Conv2d(in_channels, hidden, 3, padding=1),
             nn.ReLU(inplace=True),
@@ -33,5 +45,35 @@ class ConvexUpsampler(nn.Module):
         weights = self.mask(features).view(b, 9, f * f, h * w).softmax(dim=1)
         padded = F.pad(disparity, (1, 1, 1, 1), mode="replicate")
         neighbours = F.unfold(padded, 3).view(b, 9, 1, h * w)
-        fine = (weights * neighbours).sum(dim=1).view(b, f, f, h, w)
+        fine = (weights * neighbours).sum(dim=1)
+        if not self.training and self.edge_spread is not None:
+            fine = _mode_at_edges(fine, weights, neighbours, self.edge_spread)
+        fine = fine.view(b, f, f, h, w)
         return fine.permute(0, 3, 1, 4, 2).reshape(b, 1, h * f, w * f)
+
+
+def _mode_at_edges(blend: torch.Tensor, weights: torch.Tensor, neighbours: torch.Tensor,
+                   edge_spread: float) -> torch.Tensor:
+    """blend: B x F x N (F = f*f sub-pixels, N = h*w); weights: B x 9 x F x N;
+    neighbours: B x 9 x 1 x N. Returns B x F x N: the blend, or at an edge the best-supported
+    neighbour (support: the weight of the neighbours within MODE_RADIUS of it, its own included).
+
+    Written as a loop over the 9 neighbours: every operation runs on contiguous F x N slices,
+    several times faster on a CPU than reductions along the strided neighbour axis."""
+    w = weights.unbind(1)
+    v = neighbours.transpose(1, 2).unbind(2)  # 9 x (B x 1 x N)
+    spread = torch.zeros_like(blend)
+    for wj, vj in zip(w, v):
+        spread.addcmul_(wj, (vj - blend).abs())
+    close = {(i, j): ((v[i] - v[j]).abs() < MODE_RADIUS).to(blend.dtype) for i in range(9) for j in range(i + 1, 9)}
+    best_support, mode = w[0].clone(), v[0].expand_as(blend)
+    for j in range(1, 9):
+        best_support.addcmul_(close[0, j], w[j])
+    for i in range(1, 9):
+        support = w[i].clone()
+        for j in range(9):
+            if j != i:
+                support.addcmul_(close[min(i, j), max(i, j)], w[j])
+        mode = torch.where(support > best_support, v[i], mode)
+        best_support = torch.maximum(support, best_support)
+    return torch.where(spread > edge_spread, mode, blend)

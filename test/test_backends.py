@@ -142,6 +142,7 @@ def test_a_refinement_exports_and_matches_torch(pair):
     from casstereo_core.presets import load_preset
     torch.manual_seed(0)
     model = build_model(load_preset("light_cas_refine")).eval()
+    model.set_edge_spread(None)  # a random network's edge picks are near-ties that flip between backends
     torch.nn.init.normal_(model.refinement.head.weight, std=0.3)
     expected = StereoEstimator(model, trained=True).predict(*pair)
     out = StereoEstimator(model, trained=True, backend="onnxruntime").predict(*pair)
@@ -178,6 +179,7 @@ def test_an_added_part_exports_and_matches_torch(pair, preset, added):
     from casstereo_core.presets import load_preset
     torch.manual_seed(0)
     model = build_model(load_preset(preset)).eval()
+    model.set_edge_spread(None)  # a random network's edge picks are near-ties that flip between backends
     with torch.no_grad():
         shut = added(model)
     expected = StereoEstimator(model, trained=True).predict(*pair)

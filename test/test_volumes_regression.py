@@ -99,6 +99,47 @@ def test_convex_upsampling_layout_maps_mask_channels_to_sub_pixels():
             assert float(fine[y, x]) == pytest.approx(float(src), abs=1e-4)
 
 
+def _upsampler_with_weights(column_weights: tuple[float, float, float]) -> ConvexUpsampler:
+    """A 2x upsampler whose every fine pixel weighs its 3x3 neighbours by column, whatever the
+    features: each neighbour of column c gets column_weights[c] / 3."""
+    up = ConvexUpsampler(3, 2)
+    last = up.mask[2]
+    torch.nn.init.zeros_(last.weight)
+    logits = torch.tensor(column_weights).div(3).log().repeat(3)  # neighbour k = 3 * row + column
+    with torch.no_grad():
+        last.bias.copy_(logits.repeat_interleave(4))
+    return up
+
+
+@pytest.mark.parametrize("right_columns, mode", [((30.0, 30.5), (30.0, 30.5)), ((30.0, 33.0), (10.0, 10.0))])
+def test_convex_upsampling_takes_the_best_supported_surface_at_a_depth_edge(right_columns, mode):
+    """At inference a fine pixel straddling an edge takes the neighbour whose surface (values
+    within MODE_RADIUS) carries the most weight, not the blend between surfaces, and not
+    merely the heaviest neighbour; training, and edge_spread None, blend."""
+    up = _upsampler_with_weights((0.4, 0.35, 0.25))
+    coarse = torch.tensor([10.0, *right_columns]).repeat(3, 1).view(1, 1, 3, 3)
+    features = torch.randn(1, 3, 3, 3)
+    blend = 0.4 * 10 + 0.35 * right_columns[0] + 0.25 * right_columns[1]
+    with torch.no_grad():
+        trained = up(coarse, features)[0, 0, 2:4, 2:4]
+        up.eval()
+        picked = up(coarse, features)[0, 0, 2:4, 2:4]
+        up.edge_spread = None
+        blended = up(coarse, features)[0, 0, 2:4, 2:4]
+    assert torch.allclose(trained, torch.full_like(trained, blend), atol=1e-4)
+    assert torch.allclose(blended, trained)
+    assert ((picked >= mode[0]) & (picked <= mode[1])).all(), picked
+
+
+def test_convex_upsampling_blends_on_a_smooth_surface_at_inference():
+    """Neighbours spreading less than edge_spread (a slanted surface) keep the sub-pixel blend."""
+    up = _upsampler_with_weights((0.4, 0.35, 0.25)).eval()
+    coarse = torch.tensor([10.0, 11.0, 12.0]).repeat(3, 1).view(1, 1, 3, 3)
+    with torch.no_grad():
+        fine = up(coarse, torch.randn(1, 3, 3, 3))[0, 0, 2:4, 2:4]
+    assert torch.allclose(fine, torch.full_like(fine, 0.4 * 10 + 0.35 * 11 + 0.25 * 12), atol=1e-4)
+
+
 def test_cosine_groups_are_unit_vectors_and_correlate_to_one_with_themselves():
     from casstereo_core.volumes import normalize_groups
     g = torch.Generator().manual_seed(1)

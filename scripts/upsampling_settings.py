@@ -1,0 +1,50 @@
+"""Score the upsampling's edge threshold (``EDGE_SPREAD``) with shipped weights, on tuning pairs.
+
+    python scripts/upsampling_settings.py [WEIGHTS] [--pairs 40] [--spreads 1 2 3 4 6]
+
+The pairs are of the held-out kind (512x256, camera effects) but from their own seeds
+(``TUNING_SEED_BASE``), so that choosing ``casstereo_core.upsampling.EDGE_SPREAD`` never looks at
+the held-out set or at real pairs. Each spread is applied at every stage (the network runs
+once per pair and setting: a stage's pick moves the next stage's window); the first row
+blends everywhere, and the module's own setting is marked. ``MODE_RADIUS`` stays at 1 px.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from casstereo_core import StereoEstimator, upsampling
+from casstereo_core.data import TUNING_SEED_BASE, heldout_set
+from casstereo_core.evaluate import SYNTHETIC_HEIGHT, SYNTHETIC_MAX_DISPARITY, SYNTHETIC_WIDTH
+from casstereo_core.metrics import MetricAccumulator
+from casstereo_core.progress import progress
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("weights", nargs="?", help="weights file (default: the shipped default)")
+    parser.add_argument("--pairs", type=int, default=40)
+    parser.add_argument("--spreads", type=float, nargs="+", default=[0.5, 1.0, 2.0, 3.0, 4.0, 6.0],
+                        help="edge thresholds, px")
+    args = parser.parse_args()
+    estimator = StereoEstimator.from_pretrained(weights=args.weights)
+    pairs = heldout_set(args.pairs, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, SYNTHETIC_MAX_DISPARITY, base=TUNING_SEED_BASE)
+    scores = {s: MetricAccumulator() for s in [None, *args.spreads]}
+    for spread, tally in progress(list(scores.items()), desc="settings", unit="setting"):
+        estimator.model.set_edge_spread(spread)
+        for i, p in enumerate(pairs):
+            tally.add(f"pair {i}", estimator.predict(p.left, p.right).disparity, p.disparity)
+    print(f"tuning pairs: {args.pairs} from seed {TUNING_SEED_BASE}, {SYNTHETIC_WIDTH}x{SYNTHETIC_HEIGHT}, "
+          f"{args.weights or 'shipped weights'}\n")
+    print("| edge spread (px) | EPE | bad-2 (%) |")
+    print("| --- | ---: | ---: |")
+    for spread, tally in scores.items():
+        summary = tally.summary()
+        name = "blend everywhere" if spread is None else f"{spread:g}"
+        mark = " (module)" if spread == upsampling.EDGE_SPREAD else ""
+        print(f"| {name}{mark} | {summary['epe']:.3f} | {summary['bad2']:.2f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
