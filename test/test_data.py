@@ -99,6 +99,20 @@ def test_simple_scene_set_stays_in_half_the_range() -> None:
                                       for seed in range(40)])
 
 
+def _edge_share(config: SceneConfig) -> float:
+    """Share of pixels beside a ground-truth disparity step of more than 1 px, 12 scenes."""
+    steps = []
+    for seed in range(12):
+        d = render_pair(seed, 96, 192, 64.0, config=config, augment=False).disparity
+        steps.append(np.abs(np.diff(np.nan_to_num(d), axis=1)) > 1.0)
+    return float(np.mean(steps))
+
+
+def test_clutter_scenes_have_more_depth_edges() -> None:
+    from casstereo_core.data import SCENE_SETS
+    assert _edge_share(SCENE_SETS["clutter"]) > 1.5 * _edge_share(SCENE_SETS["full"])
+
+
 def test_lattices_show_the_scene_behind_between_their_bars() -> None:
     one = dict(object_count=(1, 1), object_size=(0.6, 0.8), p_room=0.0, p_thin=0.0, p_textureless=0.0)
     lattice, solid = SceneConfig(p_lattice=1.0, **one), SceneConfig(**one)

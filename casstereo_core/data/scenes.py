@@ -95,12 +95,15 @@ class SceneConfig:
 # few objects, rare rooms, thin structures, holes and flat patches, and at most half the range.
 # "lattices": the full generator with a fifth of the objects other than thin bars made
 # lattices, the see-through structures (chairs, shelves, railings, wheels) where a coarse stage
-# merges foreground and background; training only, the held-out set stays "full".
+# merges foreground and background; "clutter": up to 48 objects down to 3 % of the image's
+# side (the shelves, tools and boxes of indoor scenes; nearly twice the depth edges of "full"),
+# a tenth of them lattices. Both are training only: the held-out set stays "full".
 SCENE_SETS = {
     "simple": SceneConfig(object_count=(2, 8), p_room=0.2, p_thin=0.05, p_holes=0.05, p_textureless=0.03,
                           p_small_range=0.1, p_beyond_range=0.0, main_range=(0.1, 0.5)),
     "full": SceneConfig(),
     "lattices": SceneConfig(p_lattice=0.2),
+    "clutter": SceneConfig(object_count=(16, 48), object_size=(0.03, 0.8), p_lattice=0.1),
 }
 
 
