@@ -66,14 +66,14 @@ def _mode_at_edges(blend: torch.Tensor, weights: torch.Tensor, neighbours: torch
     for wj, vj in zip(w, v):
         spread.addcmul_(wj, (vj - blend).abs())
     close = {(i, j): ((v[i] - v[j]).abs() < MODE_RADIUS).to(blend.dtype) for i in range(9) for j in range(i + 1, 9)}
-    best_support, mode = w[0].clone(), v[0].expand_as(blend)
-    for j in range(1, 9):
-        best_support.addcmul_(close[0, j], w[j])
-    for i in range(1, 9):
+    mode, best_support = v[0].expand_as(blend), None
+    for i in range(9):
         support = w[i].clone()
         for j in range(9):
             if j != i:
                 support.addcmul_(close[min(i, j), max(i, j)], w[j])
-        mode = torch.where(support > best_support, v[i], mode)
-        best_support = torch.maximum(support, best_support)
+        if best_support is not None:
+            mode = torch.where(support > best_support, v[i], mode)
+            support = torch.maximum(support, best_support)
+        best_support = support
     return torch.where(spread > edge_spread, mode, blend)
