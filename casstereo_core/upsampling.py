@@ -19,8 +19,9 @@ class ConvexUpsampler(nn.Module):
 
     At inference (eval mode) a pixel whose weighted neighbours spread by more than
     ``edge_spread`` px straddles a depth edge, where any blend lies between the surfaces and
-    fits neither: it takes the neighbour with the most weight within ``MODE_RADIUS`` of it
-    instead (the upsampling counterpart of single-modal regression). ``edge_spread = None``
+    fits neither: it takes the neighbour whose surface (the neighbours within ``MODE_RADIUS``
+    of it) carries the most weight instead (the upsampling counterpart of single-modal
+    regression). ``edge_spread = None``
     blends everywhere; training always blends.
     """
 
