@@ -8,7 +8,6 @@ is loaded before it is accepted) and then applied without restarting.
 from __future__ import annotations
 
 import posixpath
-import signal
 import sys
 import threading
 import time
@@ -35,6 +34,7 @@ from .diagnostics import StereoDiagnostics
 from .params import NODE_NAME, ParamError, StereoParams, defaults, descriptor, names
 from .pipeline import (IMAGE_STREAMS, INPUT_ERROR_KINDS, OUTPUT_TYPES, STREAMS, WARNING_KINDS, InputError,
                        StereoPipeline, load_estimator, make_synchronizer, set_torch_threads)
+from .stop_signals import stop_requests
 
 LOG_THROTTLE_S = 5.0     # one log line per problem kind per this period
 MISSING_INFO_S = 2.0     # images for this long without their camera_info: missing_camera_info
@@ -315,20 +315,16 @@ def main(args: list[str] | None = None) -> int:
         return 1
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    stopping = threading.Event()
-    previous = {s: signal.signal(s, lambda _signum, _frame: stopping.set()) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        while not stopping.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=SPIN_PERIOD_S)
-    except ExternalShutdownException:
-        pass
-    finally:
-        node.stop()
-        node.destroy_node()
-        rclpy.try_shutdown()
-        for s, handler in previous.items():
-            if handler is not None:
-                signal.signal(s, handler)
+    with stop_requests() as stopping:
+        try:
+            while not stopping.is_set() and rclpy.ok():
+                executor.spin_once(timeout_sec=SPIN_PERIOD_S)
+        except ExternalShutdownException:
+            pass
+        finally:
+            node.stop()
+            node.destroy_node()
+            rclpy.try_shutdown()
     return 0
 
 

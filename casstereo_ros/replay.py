@@ -34,6 +34,7 @@ from .params import ParamError, StereoParams, load_yaml
 from .pipeline import (IMAGE_STREAMS, INPUT_ERROR_KINDS, OUTPUT_TYPES, STREAMS, WARNING_KINDS, StereoPipeline,
                        enabled_outputs, load_estimator, make_synchronizer, set_torch_threads)
 from .replay_panel import PanelCollector
+from .stop_signals import stop_requests
 
 DIAGNOSTICS_TOPIC = "/diagnostics"
 DIAGNOSTICS_PERIOD_NS = 1_000_000_000
@@ -343,34 +344,35 @@ def _run_offline(args: argparse.Namespace, reader: AnyReader, runner: OfflineRep
     wanted = [*connections.values(), *([gt_connection] if gt_connection else [])]
     total = sum(c.msgcount for c in wanted)
     start = time.perf_counter()
-    partial = False
     bar = progress(total=total, desc="replay", unit="msg")
     messages = reader.messages(connections=wanted)
-    try:
-        while True:
-            try:
-                connection, log_ns, raw = next(messages)
-            except StopIteration:
-                break
-            except Exception as exc:  # a truncated or corrupt bag fails while reading
-                runner.output.discard()
-                raise ReplayError(f"cannot read input bag {args.input}: {type(exc).__name__}: {exc}") from None
-            runner.message(stream_of.get(connection.topic), connection, log_ns, raw)
-            bar.update(1)
-    except KeyboardInterrupt:
-        partial = True
-    except BaseException:
-        runner.output.discard()
-        raise
-    finally:
-        bar.close()
-    summary = runner.summary(time.perf_counter() - start, partial)
-    files = {"summary.json": summary_json(summary)}
-    if runner.metrics.rows:
-        files["frames.csv"] = runner.metrics.csv()
-    path = runner.output.finish(files)
-    if runner.panel is not None:
-        runner.panel.write()
+    finished = False
+    with stop_requests() as stop:  # a signal stops the run between messages, so no frame is half-written
+        try:
+            while not stop.is_set():
+                try:
+                    connection, log_ns, raw = next(messages)
+                except StopIteration:
+                    finished = True
+                    break
+                except Exception as exc:  # a truncated or corrupt bag fails while reading
+                    runner.output.discard()
+                    raise ReplayError(f"cannot read input bag {args.input}: {type(exc).__name__}: {exc}") from None
+                runner.message(stream_of.get(connection.topic), connection, log_ns, raw)
+                bar.update(1)
+        except BaseException:
+            runner.output.discard()
+            raise
+        finally:
+            bar.close()
+        partial = not finished
+        summary = runner.summary(time.perf_counter() - start, partial)
+        files = {"summary.json": summary_json(summary)}
+        if runner.metrics.rows:
+            files["frames.csv"] = runner.metrics.csv()
+        path = runner.output.finish(files)
+        if runner.panel is not None:
+            runner.panel.write()
     print(format_summary(summary))
     print(f"{'partial bag' if partial else 'wrote'} {path}" + (f" and {args.panel}" if args.panel else ""))
     return 130 if partial else 0

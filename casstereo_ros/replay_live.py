@@ -17,6 +17,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.serialization import deserialize_message
+from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
@@ -28,6 +29,7 @@ from .pipeline import enabled_outputs
 from .conversions import image_to_array, stereo_geometry
 from .replay import (DIAGNOSTICS_TOPIC, FrameMetrics, ReplayError, ReplayTopics, _clean, _stamp_ns, _time_msg,
                      format_summary, output_topics)
+from .stop_signals import stop_requests
 
 DISCOVERY_TIMEOUT_S = 15.0
 LINGER_S = 3.0
@@ -77,66 +79,66 @@ def live_replay(args: argparse.Namespace, params: StereoParams, reader: Any, top
     kinds = enabled_outputs(params)
     output = BagOutput(args.output, output_topics(params, topics, connections, gt_connection, args.copy_inputs),
                        args.overwrite, args.compress)
-    rclpy.init()
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node("casstereo_replay")
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)
-    partial_run = False
     wall_start: list[float] = []
     try:
-        publishers = {c.topic: node.create_publisher(_msg_class(c.msgtype), c.topic, INPUT_QOS)
-                      for c in connections.values()}
-        clock = node.create_publisher(Clock, "/clock", 10) if args.clock else None
-        wanted = [*connections.values(), *([gt_connection] if gt_connection else [])]
-        bag_start = reader.start_time
-        recorder = LiveRecorder(node, topics, kinds, output, bag_start, wall_start, args.rate)
-        spinner.start()
-        _wait_for_node(node, publishers)
-        metrics, sent = FrameMetrics(), 0
-        truths: list[tuple[int, Any]] = []
-        bar = progress(total=sum(c.msgcount for c in wanted), desc="replay --live", unit="msg")
-        wall_start.append(time.monotonic())
-        try:
-            for connection, log_ns, raw in reader.messages(connections=wanted):
-                due = wall_start[0] + (log_ns - bag_start) / 1e9 / args.rate
-                time.sleep(max(0.0, due - time.monotonic()))
-                if clock is not None:
-                    clock.publish(Clock(clock=_time_msg(log_ns)))
-                if args.copy_inputs:
-                    with recorder.lock:
-                        output.write(connection.topic, log_ns, bytes(raw))
-                if connection is gt_connection:
-                    gt = deserialize_message(raw, Image)
-                    truths.append((_stamp_ns(gt), image_to_array(gt, "ground truth")))
-                else:
-                    msg = deserialize_message(raw, _msg_class(connection.msgtype))
-                    publishers[connection.topic].publish(msg)
-                    sent += connection.topic == topics.inputs["left/image_rect"]
-                bar.update(1)
-            while time.monotonic() - recorder.last_arrival < LINGER_S:
-                time.sleep(0.1)
-        except KeyboardInterrupt:
-            partial_run = True
-        finally:
-            bar.close()
-        with recorder.lock:
-            offsets = _disparity_offset(reader, connections)
-            for stamp, disparity in recorder.disparities.items():
-                metrics.prediction(stamp, disparity + offsets)
-            for stamp, gt in truths:
-                metrics.truth(stamp, gt)
-            wall = time.monotonic() - wall_start[0]
-            summary = _clean({"partial": partial_run, "mode": "live", "frames_sent": sent,
-                              "pairs_processed": recorder.received.get("disparity", 0),
-                              "missing": sent - recorder.received.get("disparity", 0),
-                              "received": dict(recorder.received), "wall_s": wall,
-                              "throughput_fps": recorder.received.get("disparity", 0) / wall if wall > 0 else None,
-                              "accuracy": metrics.overall(), "outputs": dict(output.counts)})
-            files = {"summary.json": summary_json(summary)}
-            if metrics.rows:
-                files["frames.csv"] = metrics.csv()
-            path = output.finish(files)
+        with stop_requests() as stop:  # a signal stops playback between messages
+            publishers = {c.topic: node.create_publisher(_msg_class(c.msgtype), c.topic, INPUT_QOS)
+                          for c in connections.values()}
+            clock = node.create_publisher(Clock, "/clock", 10) if args.clock else None
+            wanted = [*connections.values(), *([gt_connection] if gt_connection else [])]
+            bag_start = reader.start_time
+            recorder = LiveRecorder(node, topics, kinds, output, bag_start, wall_start, args.rate)
+            spinner.start()
+            _wait_for_node(node, publishers, stop)
+            metrics, sent = FrameMetrics(), 0
+            truths: list[tuple[int, Any]] = []
+            bar = progress(total=sum(c.msgcount for c in wanted), desc="replay --live", unit="msg")
+            wall_start.append(time.monotonic())
+            try:
+                for connection, log_ns, raw in reader.messages(connections=wanted):
+                    due = wall_start[0] + (log_ns - bag_start) / 1e9 / args.rate
+                    if stop.wait(max(0.0, due - time.monotonic())):
+                        break
+                    if clock is not None:
+                        clock.publish(Clock(clock=_time_msg(log_ns)))
+                    if args.copy_inputs:
+                        with recorder.lock:
+                            output.write(connection.topic, log_ns, bytes(raw))
+                    if connection is gt_connection:
+                        gt = deserialize_message(raw, Image)
+                        truths.append((_stamp_ns(gt), image_to_array(gt, "ground truth")))
+                    else:
+                        msg = deserialize_message(raw, _msg_class(connection.msgtype))
+                        publishers[connection.topic].publish(msg)
+                        sent += connection.topic == topics.inputs["left/image_rect"]
+                    bar.update(1)
+                while time.monotonic() - recorder.last_arrival < LINGER_S and not stop.wait(0.1):
+                    pass
+            finally:
+                bar.close()
+            partial_run = stop.is_set()
+            with recorder.lock:
+                offsets = _disparity_offset(reader, connections)
+                for stamp, disparity in recorder.disparities.items():
+                    metrics.prediction(stamp, disparity + offsets)
+                for stamp, gt in truths:
+                    metrics.truth(stamp, gt)
+                wall = time.monotonic() - wall_start[0]
+                summary = _clean({"partial": partial_run, "mode": "live", "frames_sent": sent,
+                                  "pairs_processed": recorder.received.get("disparity", 0),
+                                  "missing": sent - recorder.received.get("disparity", 0),
+                                  "received": dict(recorder.received), "wall_s": wall,
+                                  "throughput_fps": recorder.received.get("disparity", 0) / wall if wall > 0 else None,
+                                  "accuracy": metrics.overall(), "outputs": dict(output.counts)})
+                files = {"summary.json": summary_json(summary)}
+                if metrics.rows:
+                    files["frames.csv"] = metrics.csv()
+                path = output.finish(files)
     except BaseException:
         output.discard()
         raise
@@ -151,13 +153,14 @@ def live_replay(args: argparse.Namespace, params: StereoParams, reader: Any, top
     return 130 if partial_run else 0
 
 
-def _wait_for_node(node: Any, publishers: dict[str, Any]) -> None:
+def _wait_for_node(node: Any, publishers: dict[str, Any], stop: threading.Event) -> None:
     """Wait until every input topic has a subscriber (the running stereo_node)."""
     deadline = time.monotonic() + DISCOVERY_TIMEOUT_S
     while time.monotonic() < deadline:
         if all(p.get_subscription_count() > 0 for p in publishers.values()):
             return
-        time.sleep(0.1)
+        if stop.wait(0.1):
+            raise KeyboardInterrupt  # nothing was played: no partial bag, the CLI says "interrupted"
     missing = [t for t, p in publishers.items() if p.get_subscription_count() == 0]
     raise ReplayError(f"--live: no stereo_node subscribes to {', '.join(missing)} after "
                       f"{DISCOVERY_TIMEOUT_S:g} s; start it first (same ROS_DOMAIN_ID and namespace)")

@@ -158,7 +158,8 @@ def test_bad_input_bags(setup, capsys, kind, tmp_path):
     assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
 
 
-def test_interrupted_replay_leaves_a_valid_partial_bag(setup, tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_interrupted_replay_leaves_a_valid_partial_bag(setup, tmp_path, sig):
     root, _, params, _ = setup
     frames = 200
     write_bag(tmp_path / "long", frames)
@@ -173,14 +174,15 @@ def test_interrupted_replay_leaves_a_valid_partial_bag(setup, tmp_path):
         if partial and partial[0].stat().st_size > 2_000_000:
             break
         time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr[-400:]
-    assert "partial bag" in stdout
+    assert "partial bag" in stdout and "Traceback" not in stderr
     report = json.loads((out / "summary.json").read_text())
     topics = _read(out)
     assert report["partial"] is True and 0 < report["pairs_processed"] < frames
-    assert len(topics["/disparity"]) == report["pairs_processed"]
+    per_frame = {t: len(m) for t, m in topics.items() if t != "/diagnostics"}
+    assert len(per_frame) > 1 and set(per_frame.values()) == {report["pairs_processed"]}, per_frame
 
 
 def test_live_round_trip_against_a_running_node(setup, tmp_path):
@@ -208,3 +210,34 @@ def test_live_round_trip_against_a_running_node(setup, tmp_path):
     assert report["mode"] == "live" and report["frames_sent"] == 5
     assert report["pairs_processed"] == len(topics["/disparity"])
     assert report["accuracy"]["frames"] == len(stamps)
+
+
+def test_interrupted_live_replay_keeps_what_arrived(setup, tmp_path):
+    from ros_helpers import NodeProcess, domain_id, ros_env
+    root, _, _, _ = setup
+    frames = 60
+    write_bag(tmp_path / "in", frames)
+    env = ros_env(domain_id())
+    node = NodeProcess(env, tmp_path, {"weights": str(root / "untrained.safetensors"), "torch_threads": 1,
+                                       "max_disparity": 48.0})
+    try:
+        node.wait_ready()
+        out = tmp_path / "out"
+        proc = subprocess.Popen([sys.executable, "-m", "casstereo_ros.cli", "replay", str(tmp_path / "in"),
+                                 "-o", str(out), "--live", "--rate", "0.5"], env=dict(env, PYTHONPATH=str(ROOT)),
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline = time.time() + 60
+        while time.time() < deadline and proc.poll() is None:  # until some outputs reached the file
+            partial = list(tmp_path.glob(".out.partial-*/out/*.mcap"))
+            if partial and partial[0].stat().st_size > 1_000_000:
+                break
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        node.stop()
+    assert proc.returncode == 130, stderr[-800:]
+    assert "partial bag" in stdout and "Traceback" not in stderr
+    report = json.loads((out / "summary.json").read_text())
+    assert report["partial"] is True and 0 < report["frames_sent"] < frames
+    assert report["pairs_processed"] == len(_read(out)["/disparity"]) > 0

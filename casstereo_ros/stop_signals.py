@@ -1,0 +1,32 @@
+"""SIGINT and SIGTERM as a stop request that loops check between units of work.
+
+Python's default SIGINT handler raises KeyboardInterrupt wherever the main thread is: between
+writing one output topic of a frame and the next, or inside an rclpy call. A flag checked at the
+loop's top makes each frame all-or-nothing.
+"""
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextmanager
+def stop_requests() -> Iterator[threading.Event]:
+    """An event that SIGINT/SIGTERM set while the block runs; the previous handlers come back after.
+
+    Off the main thread (where Python cannot install handlers) the event is never set by a signal."""
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+    previous = {s: signal.signal(s, lambda _signum, _frame: stop.set()) for s in STOP_SIGNALS}
+    try:
+        yield stop
+    finally:
+        for s, handler in previous.items():
+            if handler is not None:
+                signal.signal(s, handler)
