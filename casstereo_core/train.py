@@ -30,11 +30,13 @@ from .ema import WeightEMA
 from .loss import cascade_loss, valid_mask
 from .presets import Preset, load_preset, preset_from_json
 from .progress import progress
+from .stop_signals import stop_requests
 from .weights import load_into, read_weights, save_weights
 
 CHECKPOINT = "checkpoint.pt"
 VAL_SIZE = (256, 512)
 CSV_FIELDS = ["step", "samples", "minutes", "lr", "loss", "epe", "bad2", "val_epe", "val_bad2"]
+STOP_BUDGET, STOP_SIGNAL = 1, 2  # why a run ends before --steps (a signal outranks the --minutes budget)
 
 
 class CheckpointError(ValueError):
@@ -209,11 +211,24 @@ def data_workers(requested: int | None, device: torch.device) -> int:
     return 1 if spare else 0
 
 
+def _agreed_stop(signalled: bool, out_of_time: bool, world: int, device: torch.device) -> int:
+    """0 to go on, STOP_BUDGET or STOP_SIGNAL: the strongest reason over all ranks, so that
+    every rank leaves at the same step (one leaving alone hangs the others in the all-reduce)."""
+    reason = STOP_SIGNAL if signalled else STOP_BUDGET if out_of_time else 0
+    if world == 1:
+        return reason
+    shared = torch.tensor([reason], device=device)
+    dist.all_reduce(shared, op=dist.ReduceOp.MAX)
+    return int(shared.item())
+
+
 def _single_threaded_worker(worker_id: int) -> None:
-    """Data workers render on one OpenCV thread; the training process keeps the cores."""
+    """Data workers render on one OpenCV thread (the training process keeps the cores) and ignore
+    SIGINT: a terminal's Ctrl-C reaches them too, and the training process stops them after its step."""
     import cv2
     cv2.setNumThreads(1)
     torch.set_num_threads(1)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def data_text(scenes: str, low_noise: float) -> str:
@@ -429,51 +444,49 @@ def run(args: argparse.Namespace) -> int:
     last_ckpt = started
     first_step = step
     avg = {"loss": 0.0, "epe": 0.0, "bad2": 0.0}
-    interrupted = False
-    previous_handlers = {sig: signal.signal(sig, signal.default_int_handler)
-                         for sig in (signal.SIGINT, signal.SIGTERM)}  # also when started in the background
     bar = progress(total=args.steps, desc=f"train {preset.name}", unit="step", disable=rank != 0, initial=step)
-    try:
-        batches = iter(loader)
-        while step < args.steps:
-            if args.minutes is not None and time.monotonic() - started > 60.0 * args.minutes:
-                break
-            if args.stop_after is not None and step - first_step >= args.stop_after:
-                break
-            batch = next(batches)
-            left, right = (batch[k].to(device, memory_format=torch.channels_last) for k in ("left", "right"))
-            gt = batch["disparity"].to(device).unsqueeze(1)
-            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.precision == "bf16"):
-                output = net(left, right, all_heads=True, single_modal_training=recipe.single_modal)
-            loss, _ = cascade_loss(output, gt, preset.loss_weights, preset.max_disparity,
-                                   recipe.distribution_weight)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(optimizer.param_groups[0]["params"], args.clip)
-            optimizer.step()
-            scheduler.step()
-            if ema is not None:
-                ema.update(model)
-            step += 1
-            with torch.no_grad():
-                mask = valid_mask(gt, preset.max_disparity)
-                err = (output.disparity - torch.nan_to_num(gt)).abs()[mask]
-                epe, bad2 = float(err.mean()), float((err > 2).float().mean() * 100)
-            fresh = step == first_step + 1
-            for key, value in (("loss", loss.item()), ("epe", epe), ("bad2", bad2)):
-                avg[key] = value if fresh else 0.98 * avg[key] + 0.02 * value
-            bar.update(1)
-            bar.set_postfix(loss=f"{avg['loss']:.3f}", epe=f"{avg['epe']:.2f}", bad2=f"{avg['bad2']:.1f}")
-            if time.monotonic() - last_ckpt > 60.0 * args.checkpoint_minutes:
-                checkpoint(val=True)
-                last_ckpt = time.monotonic()
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:
-        bar.close()
-        for sig, handler in previous_handlers.items():
-            signal.signal(sig, handler)
-    checkpoint(val=not interrupted)
+    interrupted = False
+    with stop_requests() as stop:  # a signal ends the run between steps, so the checkpoint is a whole step
+        try:
+            batches = iter(loader)
+            while step < args.steps:
+                out_of_time = args.minutes is not None and time.monotonic() - started > 60.0 * args.minutes
+                reason = _agreed_stop(stop.is_set(), out_of_time, world, device)
+                if reason:
+                    interrupted = reason == STOP_SIGNAL
+                    break
+                if args.stop_after is not None and step - first_step >= args.stop_after:
+                    break
+                batch = next(batches)
+                left, right = (batch[k].to(device, memory_format=torch.channels_last) for k in ("left", "right"))
+                gt = batch["disparity"].to(device).unsqueeze(1)
+                with torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.precision == "bf16"):
+                    output = net(left, right, all_heads=True, single_modal_training=recipe.single_modal)
+                loss, _ = cascade_loss(output, gt, preset.loss_weights, preset.max_disparity,
+                                       recipe.distribution_weight)
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(optimizer.param_groups[0]["params"], args.clip)
+                optimizer.step()
+                scheduler.step()
+                if ema is not None:
+                    ema.update(model)
+                step += 1
+                with torch.no_grad():
+                    mask = valid_mask(gt, preset.max_disparity)
+                    err = (output.disparity - torch.nan_to_num(gt)).abs()[mask]
+                    epe, bad2 = float(err.mean()), float((err > 2).float().mean() * 100)
+                fresh = step == first_step + 1
+                for key, value in (("loss", loss.item()), ("epe", epe), ("bad2", bad2)):
+                    avg[key] = value if fresh else 0.98 * avg[key] + 0.02 * value
+                bar.update(1)
+                bar.set_postfix(loss=f"{avg['loss']:.3f}", epe=f"{avg['epe']:.2f}", bad2=f"{avg['bad2']:.1f}")
+                if time.monotonic() - last_ckpt > 60.0 * args.checkpoint_minutes:
+                    checkpoint(val=True)
+                    last_ckpt = time.monotonic()
+        finally:
+            bar.close()
+        checkpoint(val=not interrupted)
     log_file.close()
     if world > 1:
         dist.destroy_process_group()

@@ -29,12 +29,12 @@ from rclpy.time import Time
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from casstereo_core import StereoEstimator
+from casstereo_core.stop_signals import stop_requests
 
 from .diagnostics import StereoDiagnostics
 from .params import NODE_NAME, ParamError, StereoParams, defaults, descriptor, names
 from .pipeline import (IMAGE_STREAMS, INPUT_ERROR_KINDS, OUTPUT_TYPES, STREAMS, WARNING_KINDS, InputError,
                        StereoPipeline, load_estimator, make_synchronizer, set_torch_threads)
-from .stop_signals import stop_requests
 
 LOG_THROTTLE_S = 5.0     # one log line per problem kind per this period
 MISSING_INFO_S = 2.0     # images for this long without their camera_info: missing_camera_info

@@ -26,6 +26,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from casstereo_core.metrics import stereo_metrics
 from casstereo_core.progress import progress
+from casstereo_core.stop_signals import stop_requests
 
 from .bag_output import BagOutput, ros_type_name, summary_json
 from .conversions import InputError, image_to_array, stereo_geometry
@@ -34,7 +35,6 @@ from .params import ParamError, StereoParams, load_yaml
 from .pipeline import (IMAGE_STREAMS, INPUT_ERROR_KINDS, OUTPUT_TYPES, STREAMS, WARNING_KINDS, StereoPipeline,
                        enabled_outputs, load_estimator, make_synchronizer, set_torch_threads)
 from .replay_panel import PanelCollector
-from .stop_signals import stop_requests
 
 DIAGNOSTICS_TOPIC = "/diagnostics"
 DIAGNOSTICS_PERIOD_NS = 1_000_000_000

@@ -22,6 +22,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from casstereo_core.progress import progress
+from casstereo_core.stop_signals import stop_requests
 
 from .bag_output import BagOutput, summary_json
 from .params import StereoParams
@@ -29,7 +30,6 @@ from .pipeline import enabled_outputs
 from .conversions import image_to_array, stereo_geometry
 from .replay import (DIAGNOSTICS_TOPIC, FrameMetrics, ReplayError, ReplayTopics, _clean, _stamp_ns, _time_msg,
                      format_summary, output_topics)
-from .stop_signals import stop_requests
 
 DISCOVERY_TIMEOUT_S = 15.0
 LINGER_S = 3.0

@@ -5,7 +5,7 @@ import threading
 
 import pytest
 
-from casstereo_ros.stop_signals import stop_requests
+from casstereo_core.stop_signals import stop_requests
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])

@@ -88,25 +88,47 @@ def test_missing_checkpoint_on_resume(tmp_path, capsys):
     assert "none/checkpoint.pt does not exist" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("sig, workers", [(signal.SIGINT, "0"), (signal.SIGTERM, "1")],
-                         ids=["SIGINT", "SIGTERM-with-a-loader-worker"])
-def test_interrupt_saves_a_checkpoint(tmp_path, sig, workers):
+@pytest.mark.parametrize("sig, workers, group", [(signal.SIGINT, "0", False), (signal.SIGTERM, "1", False),
+                                                 (signal.SIGINT, "1", True)],
+                         ids=["SIGINT", "SIGTERM-with-a-loader-worker", "terminal-Ctrl-C-with-a-loader-worker"])
+def test_interrupt_saves_a_checkpoint_of_whole_steps(tmp_path, sig, workers, group):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen([sys.executable, "-m", "casstereo_core.cli", "train", "--out", str(tmp_path), *SMALL,
                              "--checkpoint-minutes", "0.02", "--workers", workers],
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=group)
     deadline = time.time() + 120
     while time.time() < deadline and not (tmp_path / "checkpoint.pt").exists():
         time.sleep(0.5)
         if proc.poll() is not None:
             break
     time.sleep(3)
-    proc.send_signal(sig)
+    if group:  # what a terminal does: the signal reaches the loader worker as well
+        os.killpg(proc.pid, sig)
+    else:
+        proc.send_signal(sig)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err[-500:]
-    assert "interrupted at step" in out
+    assert "interrupted at step" in out and "Traceback" not in err
     state = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
-    assert state["step"] > 0 and (tmp_path / "log.csv").exists()
+    step = state["step"]
+    adam_steps = {int(s["step"]) for s in state["optimizer"]["state"].values()}
+    assert step > 0 and state["scheduler"]["last_epoch"] == step and adam_steps == {step}
+    assert f"interrupted at step {step};" in out and (tmp_path / "log.csv").exists()
+
+
+def test_two_ranks_under_torchrun_stop_together_on_the_time_budget(tmp_path):
+    """Ranks reach --minutes at different times; they agree on the step to stop at, or the
+    first to leave would hang the other in the gradient all-reduce."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
+    done = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2",
+                           "--master-port", str(29500 + os.getpid() % 1000), "-m", "casstereo_core.cli", "train",
+                           "--out", str(tmp_path), *SMALL, "--minutes", "0.1", "--steps", "100000"],
+                          env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-800:]
+    state = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    assert state["step"] > 0 and state["recipe"]["batch"] == 2
+    assert done.stdout.count(f"stopped at step {state['step']};") == 2  # one line per rank, the same step
 
 
 def test_init_starts_a_new_run_from_weights_and_keeps_history(tmp_path, capsys):
