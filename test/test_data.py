@@ -281,3 +281,19 @@ def test_scene_config_knobs_take_effect() -> None:
     slope_x = np.diff(s.disparity, axis=1)
     assert np.ptp(slope_x) < 1e-3  # a single background plane
     assert np.abs(np.diff(s.left.astype(np.float32), axis=1)).mean() < 3.0  # textureless: faint noise only
+
+
+def _local_contrast(config: SceneConfig) -> float:
+    """Median 9x9 grey standard deviation of 8 clean left views."""
+    values = []
+    for seed in range(8):
+        grey = cv2.cvtColor(render_pair(seed, 96, 192, 64.0, config=config, augment=False).left,
+                            cv2.COLOR_RGB2GRAY).astype(np.float32)
+        mean, square = cv2.blur(grey, (9, 9)), cv2.blur(grey * grey, (9, 9))
+        values.append(np.sqrt(np.maximum(square - mean * mean, 0.0)))
+    return float(np.median(values))
+
+
+def test_detailed_scenes_keep_more_texture_detail() -> None:
+    from casstereo_core.data import SCENE_SETS
+    assert _local_contrast(SCENE_SETS["detailed"]) > 1.2 * _local_contrast(SCENE_SETS["full"])

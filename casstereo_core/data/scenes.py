@@ -17,7 +17,7 @@ from dataclasses import dataclass, fields
 import cv2
 import numpy as np
 
-from .textures import fractal_noise, random_texture
+from .textures import TextureScales, fractal_noise, random_texture
 
 Plane = tuple[float, float, float]
 
@@ -49,6 +49,7 @@ class SceneConfig:
         from small_range or from (1, beyond_factor) (fractions of max_disparity) instead of
         main_range.
     scale_log2: scale augmentation, content scale = 2**U(scale_log2).
+    texture_scales: how far photo and noise textures are magnified (see TextureScales).
     """
 
     object_count: tuple[int, int] = (10, 32)
@@ -66,6 +67,7 @@ class SceneConfig:
     small_range: tuple[float, float] = (0.02, 0.25)
     beyond_factor: float = 1.1
     scale_log2: tuple[float, float] = (-0.2, 0.4)
+    texture_scales: TextureScales = TextureScales()
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -104,6 +106,7 @@ SCENE_SETS = {
     "full": SceneConfig(),
     "lattices": SceneConfig(p_lattice=0.2),
     "clutter": SceneConfig(object_count=(16, 48), object_size=(0.03, 0.8), p_lattice=0.1),
+    "detailed": SceneConfig(texture_scales=TextureScales(photo_zoom_log2=(-3.0, 0.0), noise_cell_log2=(0.0, 3.0))),
 }
 
 
@@ -281,7 +284,7 @@ def _background_layers(
             continue
         x0, x1, y0, y1 = int(cols[0]), int(cols[-1]) + 1, int(rows[0]), int(rows[-1]) + 1
         p_flat = min(1.0, 2.5 * config.p_textureless) if kind in ("wall", "ceiling") else config.p_textureless
-        texture = random_texture(rng, y1 - y0, x1 - x0 + 1, scale, p_flat)
+        texture = random_texture(rng, y1 - y0, x1 - x0 + 1, scale, p_flat, config.texture_scales)
         layers.append(make_layer(x0, y0, field[y0:y1, x0:x1], texture, plane,
                                  order=-1.0 - i, shift=float(rng.random())))
     return layers, planes
@@ -408,8 +411,8 @@ def _object_disparity(rng: np.random.Generator, background: list[Plane], cx: flo
     return behind + (d_max - behind) * rng.uniform(0.05, 1.0)
 
 
-def _thin_layer(rng: np.random.Generator, background: list[Plane], w: int, h: int, d_max: float,
-                scale: float) -> Layer:
+def _thin_layer(rng: np.random.Generator, config: SceneConfig, background: list[Plane], w: int, h: int,
+                d_max: float, scale: float) -> Layer:
     """Wire (1-4 px) or bar (pole, leg) as a long thin segment on a plane along its length."""
     u = rng.random()
     if u < 0.45:
@@ -430,7 +433,7 @@ def _thin_layer(rng: np.random.Generator, background: list[Plane], w: int, h: in
     g = rng.uniform(-0.3, 0.3) if rng.random() < 0.6 else 0.0
     a, b = g * direction[0], g * direction[1]
     plane, _ = _fit_range((a, b, d_c - a * centre[0] - b * centre[1]), None, x0, y0, ph, pw, d_max)
-    texture = random_texture(rng, ph, pw + 1, scale, _P_FLAT_THIN)
+    texture = random_texture(rng, ph, pw + 1, scale, _P_FLAT_THIN, config.texture_scales)
     return make_layer(x0, y0, field, texture, plane, None, d_c, float(rng.random()))
 
 
@@ -492,7 +495,7 @@ def _lattice_layer(rng: np.random.Generator, config: SceneConfig, background: li
     max_a = _MAX_SLOPE_X * 2 / 3
     a, b = (rng.uniform(-max_a, max_a), rng.uniform(-0.6, 0.6)) if rng.random() < 0.7 else (0.0, 0.0)
     plane, _ = _fit_range((a, b, d_c - a * cx - b * cy), None, x0, y0, ph, pw, d_max)
-    texture = random_texture(rng, ph, pw + 1, scale, _P_FLAT_THIN)
+    texture = random_texture(rng, ph, pw + 1, scale, _P_FLAT_THIN, config.texture_scales)
     return make_layer(x0, y0, field, texture, plane, None, d_c, float(rng.random()))
 
 
@@ -513,7 +516,7 @@ def _shape_layer(rng: np.random.Generator, config: SceneConfig, background: list
     a, b = (rng.uniform(-max_a, max_a), rng.uniform(-0.6, 0.6)) if rng.random() < 0.7 else (0.0, 0.0)
     bump = _bump_field(rng, ph, pw, size) if curved else None
     plane, bump = _fit_range((a, b, d_c - a * cx - b * cy), bump, x0, y0, ph, pw, d_max)
-    texture = random_texture(rng, ph, pw + 1, scale, config.p_textureless)
+    texture = random_texture(rng, ph, pw + 1, scale, config.p_textureless, config.texture_scales)
     return make_layer(x0, y0, field, texture, plane, bump, d_c, float(rng.random()))
 
 
@@ -527,7 +530,7 @@ def build_layers(rng: np.random.Generator, config: SceneConfig, height: int, wid
     objects = []
     for _ in range(count):
         if rng.random() < config.p_thin:
-            objects.append(_thin_layer(rng, background, width, height, d_max, scale))
+            objects.append(_thin_layer(rng, config, background, width, height, d_max, scale))
         elif config.p_lattice and rng.random() < config.p_lattice:
             objects.append(_lattice_layer(rng, config, background, width, height, d_max, scale))
         else:

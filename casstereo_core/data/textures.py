@@ -7,6 +7,7 @@ cells, photo zoom) so that scale augmentation changes texture frequency too.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import lru_cache
 from typing import NamedTuple
 
@@ -52,6 +53,17 @@ def _pyramid(image: np.ndarray) -> tuple[np.ndarray, ...]:
     while min(levels[-1].shape[:2]) >= 2 * _MIN_PYRAMID_SIDE:
         levels.append(cv2.pyrDown(levels[-1]))
     return tuple(levels)
+
+
+@dataclass(frozen=True)
+class TextureScales:
+    """How far textures are magnified onto a surface (before the scene's scale augmentation):
+    a bank photo's output pixels per photo pixel are 2**U(photo_zoom_log2), a noise texture's
+    coarsest cell is 2**U(noise_cell_log2) pixels. Magnifying past 1 blurs: real surfaces
+    keep detail down to the camera's pixel."""
+
+    photo_zoom_log2: tuple[float, float] = (-1.5, 1.5)
+    noise_cell_log2: tuple[float, float] = (0.0, 6.0)
 
 
 class BankPhoto(NamedTuple):
@@ -170,9 +182,10 @@ def dots_texture(rng: np.random.Generator, height: int, width: int, scale: float
     return _colourise(rng, inside, stops=2)
 
 
-def noise_texture(rng: np.random.Generator, height: int, width: int, scale: float) -> np.ndarray:
+def noise_texture(rng: np.random.Generator, height: int, width: int, scale: float,
+                  scales: TextureScales = TextureScales()) -> np.ndarray:
     """Fractal value noise at a random base scale, palette or per-channel colour -> HxWx3 uint8."""
-    cell = scale * 2.0 ** rng.uniform(0.0, 6.0)
+    cell = scale * 2.0 ** rng.uniform(*scales.noise_cell_log2)
     octaves = int(rng.integers(1, 6))
     persistence = rng.uniform(0.35, 0.75)
     if rng.random() < 0.6:
@@ -219,12 +232,13 @@ def _colour_transform(rng: np.random.Generator, mean: np.ndarray) -> np.ndarray:
     return np.hstack([matrix, offset[:, None]]).astype(np.float32)
 
 
-def photo_texture(rng: np.random.Generator, height: int, width: int, scale: float) -> np.ndarray:
+def photo_texture(rng: np.random.Generator, height: int, width: int, scale: float,
+                  scales: TextureScales = TextureScales()) -> np.ndarray:
     """Random rotated/rescaled/flipped crop of a bank photo, recoloured -> HxWx3 uint8."""
     bank = photo_bank()
     chosen = bank[int(rng.integers(len(bank)))]
     pyramid = chosen.levels
-    zoom = scale * 2.0 ** rng.uniform(-1.5, 1.5)  # output pixels per level-0 photo pixel
+    zoom = scale * 2.0 ** rng.uniform(*scales.photo_zoom_log2)  # output pixels per level-0 photo pixel
     level = int(np.clip(np.floor(np.log2(1.0 / zoom)), 0, len(pyramid) - 1))
     photo = pyramid[level]
     zoom *= 2.0 ** level
@@ -244,10 +258,11 @@ def photo_texture(rng: np.random.Generator, height: int, width: int, scale: floa
     return cv2.transform(crop, _colour_transform(rng, mean))
 
 
-def _mixture_texture(rng: np.random.Generator, height: int, width: int, scale: float, p_flat: float) -> np.ndarray:
+def _mixture_texture(rng: np.random.Generator, height: int, width: int, scale: float, p_flat: float,
+                     scales: TextureScales) -> np.ndarray:
     """Two textures blended through a soft or hard noise mask -> HxWx3 uint8."""
-    first = _texture(rng, height, width, scale, p_flat, allow_mixture=False)
-    second = _texture(rng, height, width, scale, p_flat, allow_mixture=False)
+    first = _texture(rng, height, width, scale, p_flat, scales, allow_mixture=False)
+    second = _texture(rng, height, width, scale, p_flat, scales, allow_mixture=False)
     mask = fractal_noise(rng, height, width, scale * 2.0 ** rng.uniform(2.0, 6.0), 3, 0.5)
     sharp = np.float32(rng.choice([2.0, 8.0, 40.0]))
     weight = np.clip((mask - np.float32(rng.uniform(0.3, 0.7))) * sharp + 0.5, 0.0, 1.0)
@@ -255,7 +270,8 @@ def _mixture_texture(rng: np.random.Generator, height: int, width: int, scale: f
 
 
 def _texture(
-    rng: np.random.Generator, height: int, width: int, scale: float, p_flat: float, allow_mixture: bool,
+    rng: np.random.Generator, height: int, width: int, scale: float, p_flat: float, scales: TextureScales,
+    allow_mixture: bool,
 ) -> np.ndarray:
     """Dispatch on a randomly chosen kind -> HxWx3 uint8."""
     if rng.random() < p_flat:
@@ -263,9 +279,9 @@ def _texture(
     weights = _KIND_WEIGHTS if allow_mixture else _KIND_WEIGHTS * (np.array(_KINDS) != "mixture")
     kind = _KINDS[int(rng.choice(len(_KINDS), p=weights / weights.sum()))]
     if kind == "photo":
-        return photo_texture(rng, height, width, scale)
+        return photo_texture(rng, height, width, scale, scales)
     if kind == "noise":
-        return noise_texture(rng, height, width, scale)
+        return noise_texture(rng, height, width, scale, scales)
     if kind == "grating":
         return grating_texture(rng, height, width, scale)
     if kind == "checker":
@@ -274,7 +290,7 @@ def _texture(
         return dots_texture(rng, height, width, scale)
     if kind == "gradient":
         return gradient_texture(rng, height, width)
-    return _mixture_texture(rng, height, width, scale, p_flat)
+    return _mixture_texture(rng, height, width, scale, p_flat, scales)
 
 
 def _shade(rng: np.random.Generator, texture: np.ndarray) -> np.ndarray:
@@ -288,8 +304,9 @@ def _shade(rng: np.random.Generator, texture: np.ndarray) -> np.ndarray:
 
 def random_texture(
     rng: np.random.Generator, height: int, width: int, scale: float = 1.0, p_flat: float = 0.12,
+    scales: TextureScales = TextureScales(),
 ) -> np.ndarray:
     """Random texture of any kind, shaded half the time; ``p_flat`` is the chance of a
     textureless patch -> HxWx3 uint8."""
-    texture = np.ascontiguousarray(_texture(rng, height, width, scale, p_flat, allow_mixture=True))
+    texture = np.ascontiguousarray(_texture(rng, height, width, scale, p_flat, scales, allow_mixture=True))
     return _shade(rng, texture) if rng.random() < 0.5 else texture
