@@ -1,8 +1,10 @@
 """SIGINT and SIGTERM as a stop request that loops check between units of work.
 
 Python's default SIGINT handler raises KeyboardInterrupt wherever the main thread is: between
-writing one output topic of a frame and the next, or inside an rclpy call. A flag checked at the
-loop's top makes each frame all-or-nothing.
+writing one output topic of a frame and the next, between an optimiser step and the step count,
+inside an rclpy call. A flag checked at the loop's top makes each unit of work (a replayed
+message, a training step) all-or-nothing. The handler is installed even where the shell started
+the process with SIGINT ignored (a background job), so `kill -INT` still stops it cleanly.
 """
 from __future__ import annotations
 
