@@ -158,25 +158,33 @@ def test_bad_input_bags(setup, capsys, kind, tmp_path):
     assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
 
 
+def _interrupted_replay(args: list[str], env: dict[str, str], size: int, sig: int) -> tuple[int, str, str]:
+    """Run `casstereo replay ARGS -o OUT`, send ``sig`` once the partial bag under OUT's hidden
+    name exceeds ``size`` bytes; (exit status, stdout, stderr)."""
+    out = Path(args[args.index("-o") + 1])
+    proc = subprocess.Popen([sys.executable, "-m", "casstereo_ros.cli", "replay", *args],
+                            env=dict(env, PYTHONPATH=str(ROOT)), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:  # until some frames reached the file
+        partial = list(out.parent.glob(f".{out.name}.partial-*/{out.name}/*.mcap"))
+        if partial and partial[0].stat().st_size > size:
+            break
+        time.sleep(0.05)
+    proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=60)
+    return proc.returncode, stdout, stderr
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_interrupted_replay_leaves_a_valid_partial_bag(setup, tmp_path, sig):
     root, _, params, _ = setup
     frames = 200
     write_bag(tmp_path / "long", frames)
     out = tmp_path / "out"
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    proc = subprocess.Popen([sys.executable, "-m", "casstereo_ros.cli", "replay", str(tmp_path / "long"),
-                             "-o", str(out), "--params", str(params)], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    while time.time() < deadline and proc.poll() is None:  # until some frames reached the file
-        partial = list(tmp_path.glob(".out.partial-*/out/*.mcap"))
-        if partial and partial[0].stat().st_size > 2_000_000:
-            break
-        time.sleep(0.05)
-    proc.send_signal(sig)
-    stdout, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 130, stderr[-400:]
+    returncode, stdout, stderr = _interrupted_replay([str(tmp_path / "long"), "-o", str(out), "--params", str(params)],
+                                                     dict(os.environ), 2_000_000, sig)
+    assert returncode == 130, stderr[-400:]
     assert "partial bag" in stdout and "Traceback" not in stderr
     report = json.loads((out / "summary.json").read_text())
     topics = _read(out)
@@ -223,20 +231,11 @@ def test_interrupted_live_replay_keeps_what_arrived(setup, tmp_path):
     try:
         node.wait_ready()
         out = tmp_path / "out"
-        proc = subprocess.Popen([sys.executable, "-m", "casstereo_ros.cli", "replay", str(tmp_path / "in"),
-                                 "-o", str(out), "--live", "--rate", "0.5"], env=dict(env, PYTHONPATH=str(ROOT)),
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        deadline = time.time() + 60
-        while time.time() < deadline and proc.poll() is None:  # until some outputs reached the file
-            partial = list(tmp_path.glob(".out.partial-*/out/*.mcap"))
-            if partial and partial[0].stat().st_size > 1_000_000:
-                break
-            time.sleep(0.05)
-        proc.send_signal(signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=60)
+        returncode, stdout, stderr = _interrupted_replay([str(tmp_path / "in"), "-o", str(out), "--live",
+                                                          "--rate", "0.5"], env, 1_000_000, signal.SIGINT)
     finally:
         node.stop()
-    assert proc.returncode == 130, stderr[-800:]
+    assert returncode == 130, stderr[-800:]
     assert "partial bag" in stdout and "Traceback" not in stderr
     report = json.loads((out / "summary.json").read_text())
     assert report["partial"] is True and 0 < report["frames_sent"] < frames
