@@ -445,48 +445,46 @@ def run(args: argparse.Namespace) -> int:
     last_ckpt = started
     first_step = step
     avg = {"loss": 0.0, "epe": 0.0, "bad2": 0.0}
-    bar = progress(total=args.steps, desc=f"train {preset.name}", unit="step", disable=rank != 0, initial=step)
     interrupted = False
-    with stop_requests() as stop:  # a signal ends the run between steps, so the checkpoint is a whole step
-        try:
-            batches = iter(loader)
-            while step < args.steps:
-                out_of_time = args.minutes is not None and time.monotonic() - started > 60.0 * args.minutes
-                reason = _agreed_stop(stop.is_set(), out_of_time, world, device)
-                if reason:
-                    interrupted = reason == STOP_SIGNAL
-                    break
-                if args.stop_after is not None and step - first_step >= args.stop_after:
-                    break
-                batch = next(batches)
-                left, right = (batch[k].to(device, memory_format=torch.channels_last) for k in ("left", "right"))
-                gt = batch["disparity"].to(device).unsqueeze(1)
-                with torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.precision == "bf16"):
-                    output = net(left, right, all_heads=True, single_modal_training=recipe.single_modal)
-                loss, _ = cascade_loss(output, gt, preset.loss_weights, preset.max_disparity,
-                                       recipe.distribution_weight)
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(optimizer.param_groups[0]["params"], args.clip)
-                optimizer.step()
-                scheduler.step()
-                if ema is not None:
-                    ema.update(model)
-                step += 1
-                with torch.no_grad():
-                    mask = valid_mask(gt, preset.max_disparity)
-                    err = (output.disparity - torch.nan_to_num(gt)).abs()[mask]
-                    epe, bad2 = float(err.mean()), float((err > 2).float().mean() * 100)
-                fresh = step == first_step + 1
-                for key, value in (("loss", loss.item()), ("epe", epe), ("bad2", bad2)):
-                    avg[key] = value if fresh else 0.98 * avg[key] + 0.02 * value
-                bar.update(1)
-                bar.set_postfix(loss=f"{avg['loss']:.3f}", epe=f"{avg['epe']:.2f}", bad2=f"{avg['bad2']:.1f}")
-                if time.monotonic() - last_ckpt > 60.0 * args.checkpoint_minutes:
-                    checkpoint(val=True)
-                    last_ckpt = time.monotonic()
-        finally:
-            bar.close()
+    # a signal ends the run between steps, so the checkpoint is a whole step
+    with stop_requests() as stop, progress(total=args.steps, desc=f"train {preset.name}", unit="step",
+                                           disable=rank != 0, initial=step) as bar:
+        batches = iter(loader)
+        while step < args.steps:
+            out_of_time = args.minutes is not None and time.monotonic() - started > 60.0 * args.minutes
+            reason = _agreed_stop(stop.is_set(), out_of_time, world, device)
+            if reason:
+                interrupted = reason == STOP_SIGNAL
+                break
+            if args.stop_after is not None and step - first_step >= args.stop_after:
+                break
+            batch = next(batches)
+            left, right = (batch[k].to(device, memory_format=torch.channels_last) for k in ("left", "right"))
+            gt = batch["disparity"].to(device).unsqueeze(1)
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.precision == "bf16"):
+                output = net(left, right, all_heads=True, single_modal_training=recipe.single_modal)
+            loss, _ = cascade_loss(output, gt, preset.loss_weights, preset.max_disparity,
+                                   recipe.distribution_weight)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(optimizer.param_groups[0]["params"], args.clip)
+            optimizer.step()
+            scheduler.step()
+            if ema is not None:
+                ema.update(model)
+            step += 1
+            with torch.no_grad():
+                mask = valid_mask(gt, preset.max_disparity)
+                err = (output.disparity - torch.nan_to_num(gt)).abs()[mask]
+                epe, bad2 = float(err.mean()), float((err > 2).float().mean() * 100)
+            fresh = step == first_step + 1
+            for key, value in (("loss", loss.item()), ("epe", epe), ("bad2", bad2)):
+                avg[key] = value if fresh else 0.98 * avg[key] + 0.02 * value
+            bar.update(1)
+            bar.set_postfix(loss=f"{avg['loss']:.3f}", epe=f"{avg['epe']:.2f}", bad2=f"{avg['bad2']:.1f}")
+            if time.monotonic() - last_ckpt > 60.0 * args.checkpoint_minutes:
+                checkpoint(val=True)
+                last_ckpt = time.monotonic()
         checkpoint(val=not interrupted)
     log_file.close()
     if world > 1:
