@@ -56,18 +56,40 @@ class ConvexUpsampler(nn.Module):
 def _mode_at_edges(blend: torch.Tensor, weights: torch.Tensor, neighbours: torch.Tensor,
                    edge_spread: float) -> torch.Tensor:
     """blend: B x F x N (F = f*f sub-pixels, N = h*w); weights: B x 9 x F x N;
-    neighbours: B x 9 x 1 x N. Returns B x F x N: the blend, or at an edge the best-supported
-    neighbour (support: the weight of the neighbours within MODE_RADIUS of it, its own included).
+    neighbours: B x 9 x 1 x N. Returns B x F x N: the blend, or at an edge (weighted spread
+    of the neighbours about the blend above ``edge_spread``) the best-supported neighbour.
 
-    Written as a loop over the 9 neighbours: every operation runs on contiguous F x N slices,
-    several times faster on a CPU than reductions along the strided neighbour axis."""
+    Eager PyTorch finds the best-supported neighbour only in the coarse columns that hold an
+    edge pixel (a small share of the image); the exported graph, which has static shapes,
+    finds it everywhere. Both give the same values."""
     w = weights.unbind(1)
     v = neighbours.transpose(1, 2).unbind(2)  # 9 x (B x 1 x N)
     spread = torch.zeros_like(blend)
     for wj, vj in zip(w, v):
         spread.addcmul_(wj, (vj - blend).abs())
-    close = {(i, j): ((v[i] - v[j]).abs() < MODE_RADIUS).to(blend.dtype) for i in range(9) for j in range(i + 1, 9)}
-    mode, best_support = v[0].expand_as(blend), None
+    edge = spread > edge_spread
+    if torch.onnx.is_in_onnx_export():
+        return torch.where(edge, _best_supported(weights, neighbours), blend)
+    columns = edge.any(dim=1).any(dim=0).nonzero().squeeze(1)
+    if columns.numel() == 0:
+        return blend
+    mode = _best_supported(weights.index_select(3, columns), neighbours.index_select(3, columns))
+    picked = blend.clone()
+    picked[..., columns] = torch.where(edge[..., columns], mode, blend[..., columns])
+    return picked
+
+
+def _best_supported(weights: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
+    """weights: B x 9 x F x M; neighbours: B x 9 x 1 x M. Returns B x F x M: per sub-pixel,
+    the neighbour with the most support (the weight of the neighbours within MODE_RADIUS of
+    it, its own included; the first on a tie).
+
+    Written as a loop over the 9 neighbours: every operation runs on contiguous F x M slices,
+    several times faster on a CPU than reductions along the strided neighbour axis."""
+    w = weights.unbind(1)
+    v = neighbours.transpose(1, 2).unbind(2)  # 9 x (B x 1 x M)
+    close = {(i, j): ((v[i] - v[j]).abs() < MODE_RADIUS).to(weights.dtype) for i in range(9) for j in range(i + 1, 9)}
+    mode, best_support = v[0].expand_as(w[0]), None
     for i in range(9):
         support = w[i].clone()
         for j in range(9):
@@ -77,4 +99,4 @@ def _mode_at_edges(blend: torch.Tensor, weights: torch.Tensor, neighbours: torch
             mode = torch.where(support > best_support, v[i], mode)
             support = torch.maximum(support, best_support)
         best_support = support
-    return torch.where(spread > edge_spread, mode, blend)
+    return mode

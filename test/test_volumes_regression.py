@@ -140,6 +140,26 @@ def test_convex_upsampling_blends_on_a_smooth_surface_at_inference():
     assert torch.allclose(fine, torch.full_like(fine, 0.4 * 10 + 0.35 * 11 + 0.25 * 12), atol=1e-4)
 
 
+def test_mode_pick_in_edge_columns_only_equals_the_pick_everywhere():
+    """Eager inference runs the best-supported search only in coarse columns holding an edge
+    pixel; the result must be the dense pick's (the exported graph's) on every pixel."""
+    from casstereo_core.upsampling import EDGE_SPREAD, _best_supported, _mode_at_edges
+    g = torch.Generator().manual_seed(3)
+    b, f2, n = 2, 4, 300
+    weights = torch.randn(b, 9, f2, n, generator=g).mul(2).softmax(dim=1)
+    surfaces = torch.randint(0, 3, (b, 9, 1, n), generator=g).float() * 6
+    flat = torch.rand(n, generator=g) < 0.7  # most columns see one surface, as in an image
+    neighbours = torch.where(flat, surfaces[:, :1], surfaces) + torch.rand(b, 9, 1, n, generator=g) * 0.4
+    blend = (weights * neighbours).sum(dim=1)
+    spread = (weights * (neighbours - blend.unsqueeze(1)).abs()).sum(dim=1)
+    expected = torch.where(spread > EDGE_SPREAD, _best_supported(weights, neighbours), blend)
+    got = _mode_at_edges(blend, weights, neighbours, EDGE_SPREAD)
+    clear = (spread - EDGE_SPREAD).abs() > 1e-4  # rounding may flip pixels at the threshold
+    assert clear.float().mean() > 0.99
+    assert 0.05 < (spread > EDGE_SPREAD).any(dim=1).any(dim=0).float().mean() < 0.5
+    assert torch.equal(got[clear], expected[clear])
+
+
 def test_cosine_groups_are_unit_vectors_and_correlate_to_one_with_themselves():
     from casstereo_core.volumes import normalize_groups
     g = torch.Generator().manual_seed(1)
