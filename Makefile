@@ -40,7 +40,7 @@ $(STAMP): $(INSTALL_INPUTS)
 	touch $@
 
 test: venv
-	ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST $(VPY) -m pytest -q test
+	ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST $(VPY) -m pytest -q --durations=15 test
 
 demo: venv
 	$(VENV)/bin/casstereo demo --out out/demo
