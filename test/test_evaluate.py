@@ -280,6 +280,33 @@ def test_run_with_every_pair_skipped_fails_after_writing_the_report(
     assert "Missing (missing im1.png)" in (out / "eval.md").read_text()
 
 
+def test_ctrl_c_while_the_report_is_written_leaves_both_files(
+        tmp_path: Path, middlebury: Path, weights: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A SIGINT that lands between eval.md and eval.json waits until both are written, then
+    interrupts (the CLI's exit 130)."""
+    import os
+    import signal
+
+    import casstereo_core.evaluate as evaluate
+
+    write = evaluate.write_bytes_atomic
+    written: list[str] = []
+
+    def write_then_interrupt(path: Path, data: bytes) -> None:
+        write(path, data)
+        written.append(path.name)
+        if len(written) == 1:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(evaluate, "write_bytes_atomic", write_then_interrupt)
+    out = tmp_path / "out"
+    args = parse("--weights", str(weights), "--data", str(middlebury / "Alpha"), "--out", str(out), "--no-sgbm")
+    with pytest.raises(KeyboardInterrupt):
+        run(args)
+    assert written == ["eval.md", "eval.json"]
+    assert json.loads((out / "eval.json").read_text())["sources"]
+
+
 def test_progress_passes_items_through() -> None:
     assert list(progress(range(4), desc="t", unit="x", disable=True)) == [0, 1, 2, 3]
     with progress(total=3, desc="t") as bar:
