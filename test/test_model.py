@@ -42,8 +42,13 @@ def test_default_preset_at_kitti_size():
     assert out.disparity.shape == (375, 1242) and len(out.stages) == 3
 
 
-@pytest.mark.parametrize("precision", ["fp32", "bf16"])
-@pytest.mark.parametrize("name", casstereo_core.presets())
+# bf16 for the cascades only: a single-volume preset builds the volumes of its cascade's first
+# stage, and on CPUs without bf16 instructions its emulated pass took about a minute.
+_GRADIENT_CASES = [(name, precision) for name in casstereo_core.presets() for precision in ("fp32", "bf16")
+                   if precision == "fp32" or len(load_preset(name).stages) > 1]
+
+
+@pytest.mark.parametrize("name, precision", _GRADIENT_CASES)
 def test_gradients_reach_every_parameter(name, precision):
     """Also under bf16 autocast (`casstereo train --precision bf16`): every volume and
     regression path accepts bf16 features."""
