@@ -30,7 +30,7 @@ import numpy as np
 from .backends import BACKENDS
 from .imageio import write_bytes_atomic, write_png
 from .progress import progress
-from .stop_signals import stop_requests
+from .stop_signals import signals_deferred
 
 DEFAULT_SIZES = "640x480,960x512,1280x720,1920x1080"
 DEFAULT_METHODS = "gwcnet_cas,gwcnet,psmnet_cas,psmnet,light_cas,light_cas:onnxruntime,light_cas:openvino,sgbm"
@@ -296,12 +296,10 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     table = to_markdown(results, accuracies, hardware(torch.device(args.device)))
     report = {"hardware": hardware(torch.device(args.device)), "results": results, "accuracy": accuracies}
-    with stop_requests() as stop:  # a Ctrl-C here waits, so all three files or none are new
+    with signals_deferred():  # a Ctrl-C here waits, so all three files or none are new
         write_bytes_atomic(args.out / "bench.md", table.encode())
         write_bytes_atomic(args.out / "bench.json", (json.dumps(report, indent=2) + "\n").encode())
         plot(results, args.out / "bench.png")
-    if stop.is_set():
-        raise KeyboardInterrupt
     print(table)
     print(f"wrote {args.out / 'bench.md'}, bench.json, bench.png")
     return 0

@@ -31,7 +31,7 @@ from .metrics import MetricAccumulator, fill_holes_background
 from .progress import progress
 from .realdata import PairRecord, SkippedPair, count_pairs, iter_pairs
 from .sgbm import SGBM
-from .stop_signals import stop_requests
+from .stop_signals import signals_deferred
 
 COLUMNS = (("epe", "EPE"), ("bad1", "bad-1 (%)"), ("bad2", "bad-2 (%)"), ("bad3", "bad-3 (%)"),
            ("d1", "D1 (%)"), ("density", "density (%)"), ("time_ms", "time (ms)"))
@@ -416,11 +416,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     reports = evaluate_sources(methods, sources, panel_dir, scale=args.scale)
-    with stop_requests() as stop:  # a Ctrl-C here waits, so both files or neither are new
+    with signals_deferred():  # a Ctrl-C here waits, so both files or neither are new
         write_bytes_atomic(Path(args.out) / "eval.md", sources_markdown(reports).encode())
         write_bytes_atomic(Path(args.out) / "eval.json", sources_json(reports).encode())
-    if stop.is_set():
-        raise KeyboardInterrupt
     print(sources_summary(reports))
     if not any(report.pairs for report in reports.values()):
         skipped = sum(len(report.skipped) for report in reports.values())

@@ -32,3 +32,13 @@ def stop_requests() -> Iterator[threading.Event]:
         for s, handler in previous.items():
             if handler is not None:
                 signal.signal(s, handler)
+
+
+@contextmanager
+def signals_deferred() -> Iterator[None]:
+    """Hold SIGINT/SIGTERM off for the block (writing a set of result files that belong together),
+    then raise KeyboardInterrupt if one came."""
+    with stop_requests() as stop:
+        yield
+    if stop.is_set():
+        raise KeyboardInterrupt
