@@ -1,6 +1,7 @@
 """The N-stage cascade cost-volume network, composed from the parts in this package."""
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 
 import torch
@@ -20,6 +21,9 @@ from .timing import Timer, untimed
 from .upsampling import ConvexUpsampler
 from .volumes import concatenation, groupwise_correlation, normalize_groups
 from .warping import warp_right
+
+
+ViewFeatures = tuple[torch.Tensor, torch.Tensor | None]  # one view's stage features and concat features
 
 
 @dataclass
@@ -93,13 +97,14 @@ class CascadeStage(nn.Module):
         fused = len(windows) * taps * spec.channels + 2 * planes.shape[1] * spec.groups
         return taps if fused < warped else 0
 
-    def windowed(self, left: torch.Tensor, right: torch.Tensor, planes: torch.Tensor, taps: int) -> torch.Tensor:
-        """``windowed_correlation`` of each window, B x G x Dv x h x w."""
-        windows = self.volume_windows(planes)
-        return torch.cat([windowed_correlation(left, right, w, self.spec.groups, taps) for w in windows], dim=2)
+    def windowed(self, left: torch.Tensor, right: torch.Tensor, planes: torch.Tensor,
+                 taps: int) -> Iterator[torch.Tensor]:
+        """``windowed_correlation`` of each window in turn, B x G x Dw x h x w (the windows'
+        Dw planes add up to the volume's Dv)."""
+        for window in self.volume_windows(planes):
+            yield windowed_correlation(left, right, window, self.spec.groups, taps)
 
-    def cost_volume(self, left: tuple[torch.Tensor, torch.Tensor | None],
-                    right: tuple[torch.Tensor, torch.Tensor | None], planes: torch.Tensor,
+    def cost_volume(self, left: ViewFeatures, right: ViewFeatures, planes: torch.Tensor,
                     uniform: list[float] | None) -> torch.Tensor:
         """Features per view (B x C x h x w, concat B x Cc x h x w) and volume planes
         B x Dv x h x w in this stage's pixels (``uniform``: the same Dv planes as numbers, when
@@ -122,7 +127,8 @@ class CascadeStage(nn.Module):
             if uniform is not None:
                 return torch.stack(list(shifted_correlation(left[0], right[0], uniform, spec.groups)), dim=2)
             if fused:
-                return self.windowed(left[0], right[0], planes, taps)
+                parts = list(self.windowed(left[0], right[0], planes, taps))
+                return parts[0] if len(parts) == 1 else torch.cat(parts, dim=2)
             return torch.cat([groupwise_correlation(left[0], warp_right(right[0], planes[:, d:d + 1])[0], spec.groups)
                               for d in range(planes.shape[1])], dim=2)
         volume = right[0].new_empty(b, spec.volume_channels, planes.shape[1], h, w)
@@ -130,7 +136,10 @@ class CascadeStage(nn.Module):
             for d, plane in enumerate(shifted_correlation(left[0], right[0], uniform, spec.groups)):
                 volume[:, :spec.groups, d] = plane
         elif fused:
-            volume[:, :spec.groups] = self.windowed(left[0], right[0], planes, taps)
+            start = 0
+            for part in self.windowed(left[0], right[0], planes, taps):
+                volume[:, :spec.groups, start:start + part.shape[2]] = part
+                start += part.shape[2]
         warped_groups = spec.groups > 0 and not fused
         sources = ([right[0]] if warped_groups else []) + ([right[1]] if spec.concat else [])
         if not sources:
@@ -145,15 +154,12 @@ class CascadeStage(nn.Module):
                 volume[:, spec.groups:, d:d + 1] = concatenation(left[1], warped[:, -spec.concat:], valid)
         return volume
 
-    def forward(self, left: tuple[torch.Tensor, torch.Tensor | None],
-                right: tuple[torch.Tensor, torch.Tensor | None], hypotheses: torch.Tensor | None,
-                max_disparity: float | torch.Tensor, all_heads: bool = False,
-                single_modal: bool = True) -> StageOutput:
-        """hypotheses: B x D x h x w in full-resolution pixels (D = ``spec.hypothesis_count``),
-        or None for the uniform planes 0, I, ..., (D-1)I (a first stage); planes beyond
-        ``max_disparity`` get no probability. single_modal: regress with the spec's
-        ``single_modal_radius`` (else over all planes); a stage with candidates always
-        regresses near its most probable plane (``candidates.regression_reach``)."""
+    def hypotheses_and_volume(self, left: ViewFeatures, right: ViewFeatures,
+                              hypotheses: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The stage's hypotheses B x D x h x w in full-resolution pixels (D =
+        ``spec.hypothesis_count``; None: the uniform planes 0, I, ..., (D-1)I of a first stage)
+        and its cost volume B x (G + 2Cc) x Dv x h x w from the views' features. The right
+        view's features are not needed after this."""
         spec = self.spec
         uniform = None
         if hypotheses is None:
@@ -165,9 +171,20 @@ class CascadeStage(nn.Module):
             raise ValueError(f"stage expects {spec.hypothesis_count} hypotheses at the features' size "
                              f"{tuple(left[0].shape[-2:])}, got {tuple(hypotheses.shape)}")
         planes = volume_hypotheses(hypotheses, spec.upsample_planes) / spec.stride
-        volume = self.cost_volume(left, right, planes, uniform)
+        return hypotheses, self.cost_volume(left, right, planes, uniform)
+
+    def forward(self, left: torch.Tensor, volume: torch.Tensor, hypotheses: torch.Tensor,
+                max_disparity: float | torch.Tensor, all_heads: bool = False,
+                single_modal: bool = True) -> StageOutput:
+        """left: the left view's features B x C x h x w; volume and hypotheses from
+        ``hypotheses_and_volume``; planes beyond ``max_disparity`` get no probability.
+        single_modal: regress with the spec's ``single_modal_radius`` (else over all planes);
+        a stage with candidates always regresses near its most probable plane
+        (``candidates.regression_reach``)."""
+        spec = self.spec
+        d = hypotheses.shape[1]
         if spec.aggregation == "2d":
-            scores = self.regularization(volume, left[0], all_heads)
+            scores = self.regularization(volume, left, all_heads)
             if self.volume_filter is not None:
                 filtered = self.volume_filter(volume)
                 scores = [s + _along_planes(filtered, s.shape[1]) for s in scores]
@@ -182,7 +199,7 @@ class CascadeStage(nn.Module):
             results = [single_modal_soft_argmin(s, hypotheses, spec.single_modal_radius) for s in scores]
         else:
             results = [soft_argmin(s, hypotheses) for s in scores]
-        fulls = [self.upsampler(disp, left[0]) for disp, _ in results]
+        fulls = [self.upsampler(disp, left) for disp, _ in results]
         disparity, probability = results[-1]
         return StageOutput(disparity, fulls[-1], probability, hypotheses, fulls[:-1], scores[-1], spec.windows)
 
@@ -245,15 +262,14 @@ class CascadeStereo(nn.Module):
         max_disparity = self.check_max_disparity(max_disparity)
         if guide is not None and not 2 <= guide[0] <= len(self.stages):
             raise ValueError(f"guide stage must be a refining stage, 2 to {len(self.stages)}, got {guide[0]}")
-        batch = left.shape[0]
         with timer("features"):
-            pyramid = self.features(torch.cat([left, right], dim=0))
+            views = self.view_features(left, right)
         outputs: list[StageOutput] = []
-        for k, (stage, (feat, concat)) in enumerate(zip(self.stages, pyramid)):
+        for k, stage in enumerate(self.stages):
             with timer(f"stage{k + 1}"):
                 spec = stage.spec
-                lf = (feat[:batch], None if concat is None else concat[:batch])
-                rf = (feat[batch:], None if concat is None else concat[batch:])
+                lf, rf = views[k]
+                views[k] = None
                 if k == 0:
                     hypotheses = None
                 else:
@@ -265,8 +281,11 @@ class CascadeStereo(nn.Module):
                     hypotheses = residual_hypotheses(center, spec.planes, spec.interval, max_disparity, spread)
                     if spec.candidates:
                         hypotheses = candidate_hypotheses(hypotheses, center, spec, max_disparity)
-                outputs.append(stage(lf, rf, hypotheses, max_disparity, all_heads,
+                hypotheses, volume = stage.hypotheses_and_volume(lf, rf, hypotheses)
+                del rf
+                outputs.append(stage(lf[0], volume, hypotheses, max_disparity, all_heads,
                                      single_modal=single_modal_training or not self.training))
+                del volume
                 if self.refinement is not None and k == len(self.stages) - 1:
                     outputs[-1] = self.refined(outputs[-1], stage, lf[0], left, right, all_heads)
         last = outputs[-1]
@@ -274,6 +293,20 @@ class CascadeStereo(nn.Module):
         conf = confidence(last.probability, last.hypotheses, last.disparity, radius)
         conf = F.interpolate(conf, size=left.shape[-2:], mode="bilinear", align_corners=False)
         return CascadeOutput(outputs, last.full, conf.clamp(0.0, 1.0))
+
+    def view_features(self, left: torch.Tensor,
+                      right: torch.Tensor) -> list[tuple[ViewFeatures, ViewFeatures] | None]:
+        """Per stage (left, right), each (features, concat features or None), B x C x h x w.
+
+        Training runs both views as one batch (batch-norm statistics over both). Inference runs
+        them one at a time: the pyramid's peak is half as high, and each view's features are
+        their own tensors, so a stage releases the right view's once its volume is built."""
+        if self.training:
+            batch = left.shape[0]
+            both = self.features(torch.cat([left, right], dim=0))
+            return [((f[:batch], None if c is None else c[:batch]), (f[batch:], None if c is None else c[batch:]))
+                    for f, c in both]
+        return list(zip(self.features(left), self.features(right)))
 
     def refined(self, out: StageOutput, stage: CascadeStage, features: torch.Tensor, left: torch.Tensor,
                 right: torch.Tensor, all_heads: bool) -> StageOutput:

@@ -84,20 +84,24 @@ def windowed_correlation(left: torch.Tensor, right: torch.Tensor, planes: torch.
     if not exported and float(position.max()) > taps - 1:
         raise ValueError(f"windowed_correlation: the planes span {float(position.max()):.2f} pixels from "
                          f"their lowest tap, more than its {taps} taps cover")
-    volume = (tent_interpolation if exported else gathered_interpolation)(correlations, position)
-    return volume * valid.unsqueeze(1).to(volume.dtype)
+    if exported:
+        volume = tent_interpolation(correlations, position)
+    else:
+        stacked = torch.stack(correlations, dim=2)
+        del correlations
+        volume = gathered_interpolation(stacked, position)
+    return volume.mul_(valid.unsqueeze(1).to(volume.dtype))
 
 
-def gathered_interpolation(taps: list[torch.Tensor], position: torch.Tensor) -> torch.Tensor:
+def gathered_interpolation(stacked: torch.Tensor, position: torch.Tensor) -> torch.Tensor:
     """Linear interpolation of tap correlations at fractional tap positions, gathering the two
-    taps around each. taps: T tensors B x G x H x W; position: B x D x H x W in [0, T - 1]
-    (clamped there). Returns B x G x D x H x W."""
-    stacked = torch.stack(taps, dim=2)
+    taps around each. stacked: the taps' correlations B x G x T x H x W; position: B x D x H x W
+    in [0, T - 1] (clamped there). Returns B x G x D x H x W."""
     b, g, t, h, w = stacked.shape
     near = position.floor().clamp(0, t - 2)
     index = near.long().unsqueeze(1).expand(b, g, -1, h, w)
-    low, high = torch.gather(stacked, 2, index), torch.gather(stacked, 2, index + 1)
-    return torch.lerp(low, high, (position - near).unsqueeze(1).to(low.dtype))
+    low = torch.gather(stacked, 2, index)
+    return low.lerp_(torch.gather(stacked[:, :, 1:], 2, index), (position - near).unsqueeze(1).to(low.dtype))
 
 
 def tent_interpolation(taps: list[torch.Tensor], position: torch.Tensor) -> torch.Tensor:

@@ -75,13 +75,14 @@ class Hourglass(nn.Module):
 
 def head_inputs(x: torch.Tensor, hourglasses: nn.ModuleList, all_heads: bool) -> list[tuple[int, torch.Tensor]]:
     """Run the stacked hourglasses: (head index, input) of each head to score (only the
-    last unless ``all_heads``); ``x`` itself for the single head when there are none."""
-    outputs = []
-    for hourglass in hourglasses:
+    last unless ``all_heads``, and then no earlier output is kept); ``x`` itself for the
+    single head when there are none."""
+    pairs = []
+    for i, hourglass in enumerate(hourglasses):
         x = hourglass(x)
-        outputs.append(x)
-    pairs = list(enumerate(outputs or [x]))
-    return pairs if all_heads else pairs[-1:]
+        if all_heads:
+            pairs.append((i, x))
+    return pairs or [(max(len(hourglasses) - 1, 0), x)]
 
 
 def scored_heads(x: torch.Tensor, hourglasses: nn.ModuleList, heads: nn.ModuleList,

@@ -71,7 +71,8 @@ def test_exported_forms_equal_the_gathers():
     taps = [torch.randn(2, 4, 5, 37, generator=g, dtype=torch.float64).requires_grad_() for _ in range(5)]
     position = torch.rand(2, 6, 5, 37, generator=g, dtype=torch.float64) * 4
     position[0, 0, 0, :3] = torch.tensor([0.0, 2.0, 4.0])  # on the taps, the last included
-    _same_value_and_gradient(tent_interpolation(taps, position), gathered_interpolation(taps, position), taps)
+    _same_value_and_gradient(tent_interpolation(taps, position),
+                             gathered_interpolation(torch.stack(taps, dim=2), position), taps)
 
 
 class _VolumeParts(torch.nn.Module):
@@ -149,7 +150,8 @@ def test_first_stage_builds_its_uniform_planes():
     g = torch.Generator().manual_seed(5)
     feats = [torch.randn(1, spec.channels, 4, 32, generator=g) for _ in range(2)]
     with torch.no_grad():
-        out = stage((feats[0], None), (feats[1], None), None, 192.0)
+        hypotheses, volume = stage.hypotheses_and_volume((feats[0], None), (feats[1], None), None)
+        out = stage(feats[0], volume, hypotheses, 192.0)
     assert out.hypotheses.shape == (1, spec.planes, 4, 32)
     assert torch.equal(out.hypotheses[0, :, 0, 0], torch.arange(spec.planes) * spec.interval)
     assert math.isclose(out.probability.sum(dim=1).mean().item(), 1.0, rel_tol=1e-5)

@@ -42,6 +42,26 @@ def test_default_preset_at_kitti_size():
     assert out.disparity.shape == (375, 1242) and len(out.stages) == 3
 
 
+@pytest.mark.parametrize("name", ["gwcnet_cas", "light_cas"])
+def test_inference_runs_each_views_pyramid_alone_as_the_batch_would(name):
+    """In eval mode the views' features come from one pass each (so the right view's can be
+    released after a stage's volume) and equal the two-view batch's that training runs."""
+    preset = load_preset(name)
+    torch.manual_seed(0)
+    model = build_model(preset).eval()
+    m = preset.input_multiple
+    left, right = torch.rand(2, 1, 3, 2 * m, 3 * m)
+    with torch.no_grad():
+        views = model.view_features(left, right)
+        batched = model.features(torch.cat([left, right]))
+    assert len(views) == len(preset.stages)
+    for (lf, rf), (both, concat) in zip(views, batched):
+        assert lf[0].untyped_storage().data_ptr() != rf[0].untyped_storage().data_ptr()
+        torch.testing.assert_close(torch.cat([lf[0], rf[0]]), both, rtol=1e-4, atol=1e-5)
+        if concat is not None:
+            torch.testing.assert_close(torch.cat([lf[1], rf[1]]), concat, rtol=1e-4, atol=1e-5)
+
+
 # bf16 for the cascades only: a single-volume preset builds the volumes of its cascade's first
 # stage, and on CPUs without bf16 instructions its emulated pass took about a minute.
 _GRADIENT_CASES = [(name, precision) for name in casstereo_core.presets() for precision in ("fp32", "bf16")
