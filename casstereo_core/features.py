@@ -14,8 +14,28 @@ IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
+class ConvBN(nn.Sequential):
+    """A convolution, its batch norm and optionally a ReLU (modules 0, 1 [, 2]).
+
+    At inference the batch norm is folded into the convolution (its weights scaled per output
+    channel, a bias added), so the normalised copy of the activation is never written: one
+    pass over it less, and one activation-sized buffer less at the memory peak. Training runs
+    the modules as they are (batch statistics)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.training:
+            return super().forward(x)
+        conv, norm = self[0], self[1]
+        scale = norm.weight * torch.rsqrt(norm.running_var + norm.eps)
+        bias = norm.bias - norm.running_mean * scale
+        if conv.bias is not None:
+            bias = bias + conv.bias * scale
+        y = conv._conv_forward(x, conv.weight * scale.view(-1, *(1,) * (conv.weight.dim() - 1)), bias)
+        return F.relu(y, inplace=True) if len(self) > 2 else y
+
+
 def conv_bn(cin: int, cout: int, kernel: int = 3, stride: int = 1, dilation: int = 1,
-            relu: bool = True) -> nn.Sequential:
+            relu: bool = True) -> ConvBN:
     """2D convolution, batch norm and optionally ReLU, 'same' padding."""
     pad = dilation * (kernel - 1) // 2
     layers: list[nn.Module] = [
@@ -24,7 +44,7 @@ def conv_bn(cin: int, cout: int, kernel: int = 3, stride: int = 1, dilation: int
     ]
     if relu:
         layers.append(nn.ReLU(inplace=True))
-    return nn.Sequential(*layers)
+    return ConvBN(*layers)
 
 
 def full_precision(layer: nn.Module, image: torch.Tensor) -> torch.Tensor:

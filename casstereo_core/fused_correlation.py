@@ -80,6 +80,7 @@ def windowed_correlation(left: torch.Tensor, right: torch.Tensor, planes: torch.
         column = (lowest + t).clamp(0, w - 1)
         tap = gather_columns(right, column) if exported else torch.gather(right, 3, column.long().expand(b, c, h, w))
         correlations.append(group_mean(left * tap, groups))
+        del tap
     position = source - lowest
     if not exported and float(position.max()) > taps - 1:
         raise ValueError(f"windowed_correlation: the planes span {float(position.max()):.2f} pixels from "

@@ -6,7 +6,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .candidates import CandidateScoring
-from .features import conv_bn
+from .features import ConvBN, conv_bn
 
 
 PRIOR_GAIN = 10.0  # initial gain of the 2D aggregation's matching prior (cosine correlation in [-1, 1])
@@ -21,12 +21,11 @@ class Conv3d(nn.Conv3d):
     stock path.
     """
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def _conv_forward(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
         if (x.device.type != "cpu" or x.dtype != torch.float32 or not torch.backends.mkldnn.is_available()
                 or torch.onnx.is_in_onnx_export()):
-            return super().forward(x)
-        return torch.mkldnn_convolution(x, self.weight, self.bias, self.padding, self.stride,
-                                        self.dilation, self.groups)
+            return super()._conv_forward(x, weight, bias)
+        return torch.mkldnn_convolution(x, weight, bias, self.padding, self.stride, self.dilation, self.groups)
 
 
 def channels_last_3d(volume: torch.Tensor) -> torch.Tensor:
@@ -41,12 +40,12 @@ def channels_last_3d(volume: torch.Tensor) -> torch.Tensor:
     return volume.contiguous(memory_format=torch.channels_last_3d)
 
 
-def conv3d_bn(cin: int, cout: int, stride: int = 1, relu: bool = True) -> nn.Sequential:
+def conv3d_bn(cin: int, cout: int, stride: int = 1, relu: bool = True) -> ConvBN:
     """3x3x3 convolution, batch norm and optionally ReLU."""
     layers: list[nn.Module] = [Conv3d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm3d(cout)]
     if relu:
         layers.append(nn.ReLU(inplace=True))
-    return nn.Sequential(*layers)
+    return ConvBN(*layers)
 
 
 class Hourglass(nn.Module):

@@ -253,6 +253,31 @@ def test_conv3d_matches_stock_on_the_batch1_slow_path():
     assert torch.allclose(grad_ours, grad_ref, atol=1e-4)
 
 
+@pytest.mark.parametrize("dims", [2, 3])
+def test_batch_norm_folded_at_inference_equals_the_modules_run_in_turn(dims):
+    """ConvBN's inference path (the batch norm folded into the convolution) gives what the
+    convolution, batch norm and ReLU give run one after another; training runs them as is."""
+    from casstereo_core.features import conv_bn
+    from casstereo_core.regularization import conv3d_bn
+
+    torch.manual_seed(0)
+    block = conv_bn(6, 8) if dims == 2 else conv3d_bn(6, 8)
+    norm = block[1]
+    norm.running_mean.uniform_(-1, 1)
+    norm.running_var.uniform_(0.2, 3)
+    norm.weight.data.uniform_(-2, 2)
+    norm.bias.data.uniform_(-1, 1)
+    x = torch.randn(2, 6, *(5,) * (dims - 2), 9, 11)
+    block.eval()
+    with torch.no_grad():
+        folded = block(x)
+        in_turn = block[2](block[1](block[0](x)))
+    assert (folded == 0).float().mean() > 0.2  # the ReLU cut something
+    torch.testing.assert_close(folded, in_turn, rtol=1e-5, atol=1e-5)
+    block.train()
+    assert torch.equal(block(x), block[2](block[1](block[0](x))))
+
+
 def test_window_coverage_counts_each_stage():
     """The first stage's planes span the whole range, so it covers every valid pixel; an
     infinite tolerance covers all and a negative infinite one none, at every stage."""
