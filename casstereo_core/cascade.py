@@ -55,21 +55,12 @@ class CascadeOutput:
     confidence: torch.Tensor
 
 
-class CascadeStage(nn.Module):
-    """Cost volume at the stage's hypotheses, 3D regularisation, soft-argmin, upsampling."""
+class CostVolume(nn.Module):
+    """A stage's hypotheses and cost volume from both views' features (no parameters)."""
 
     def __init__(self, spec: StageSpec) -> None:
         super().__init__()
         self.spec = spec
-        if spec.aggregation == "2d":
-            self.regularization: nn.Module = CostAggregation2D(
-                spec.volume_channels, spec.volume_planes, spec.channels, spec.regularization_channels,
-                spec.hourglasses, spec.planes, spec.groups, spec.candidates)
-        else:
-            self.regularization = CostRegularization(spec.volume_channels, spec.regularization_channels,
-                                                     spec.hourglasses)
-        self.volume_filter = VolumeFilter(spec.volume_channels, spec.volume_filter) if spec.volume_filter else None
-        self.upsampler = ConvexUpsampler(spec.channels, spec.stride)
 
     def volume_windows(self, planes: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """The volume planes (B x Dv x h x w) split into their evenly spaced windows along D:
@@ -154,8 +145,8 @@ class CascadeStage(nn.Module):
                 volume[:, spec.groups:, d:d + 1] = concatenation(left[1], warped[:, -spec.concat:], valid)
         return volume
 
-    def hypotheses_and_volume(self, left: ViewFeatures, right: ViewFeatures,
-                              hypotheses: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, left: ViewFeatures, right: ViewFeatures,
+                hypotheses: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         """The stage's hypotheses B x D x h x w in full-resolution pixels (D =
         ``spec.hypothesis_count``; None: the uniform planes 0, I, ..., (D-1)I of a first stage)
         and its cost volume B x (G + 2Cc) x Dv x h x w from the views' features. The right
@@ -173,18 +164,39 @@ class CascadeStage(nn.Module):
         planes = volume_hypotheses(hypotheses, spec.upsample_planes) / spec.stride
         return hypotheses, self.cost_volume(left, right, planes, uniform)
 
-    def forward(self, left: torch.Tensor, volume: torch.Tensor, hypotheses: torch.Tensor,
+
+class CascadeStage(nn.Module):
+    """Cost volume at the stage's hypotheses, 3D regularisation, soft-argmin, upsampling."""
+
+    def __init__(self, spec: StageSpec) -> None:
+        super().__init__()
+        self.spec = spec
+        self.volume = CostVolume(spec)
+        if spec.aggregation == "2d":
+            self.regularization: nn.Module = CostAggregation2D(
+                spec.volume_channels, spec.volume_planes, spec.channels, spec.regularization_channels,
+                spec.hourglasses, spec.planes, spec.groups, spec.candidates)
+        else:
+            self.regularization = CostRegularization(spec.volume_channels, spec.regularization_channels,
+                                                     spec.hourglasses)
+        self.volume_filter = VolumeFilter(spec.volume_channels, spec.volume_filter) if spec.volume_filter else None
+        self.upsampler = ConvexUpsampler(spec.channels, spec.stride)
+
+    def forward(self, left: ViewFeatures, right: list[ViewFeatures], hypotheses: torch.Tensor | None,
                 max_disparity: float | torch.Tensor, all_heads: bool = False,
                 single_modal: bool = True) -> StageOutput:
-        """left: the left view's features B x C x h x w; volume and hypotheses from
-        ``hypotheses_and_volume``; planes beyond ``max_disparity`` get no probability.
-        single_modal: regress with the spec's ``single_modal_radius`` (else over all planes);
-        a stage with candidates always regresses near its most probable plane
+        """left: the left view's features; right: a one-element list holding the right view's,
+        which the stage takes out, so that they are freed once its volume is built (when nothing
+        else holds them); hypotheses: see ``CostVolume``. Planes beyond ``max_disparity`` get
+        no probability. single_modal: regress with the spec's ``single_modal_radius`` (else over
+        all planes); a stage with candidates always regresses near its most probable plane
         (``candidates.regression_reach``)."""
+        hypotheses, volume = self.volume(left, right.pop(), hypotheses)
+        features = left[0]
         spec = self.spec
         d = hypotheses.shape[1]
         if spec.aggregation == "2d":
-            scores = self.regularization(volume, left, all_heads)
+            scores = self.regularization(volume, features, all_heads)
             if self.volume_filter is not None:
                 filtered = self.volume_filter(volume)
                 scores = [s + _along_planes(filtered, s.shape[1]) for s in scores]
@@ -199,7 +211,7 @@ class CascadeStage(nn.Module):
             results = [single_modal_soft_argmin(s, hypotheses, spec.single_modal_radius) for s in scores]
         else:
             results = [soft_argmin(s, hypotheses) for s in scores]
-        fulls = [self.upsampler(disp, left) for disp, _ in results]
+        fulls = [self.upsampler(disp, features) for disp, _ in results]
         disparity, probability = results[-1]
         return StageOutput(disparity, fulls[-1], probability, hypotheses, fulls[:-1], scores[-1], spec.windows)
 
@@ -268,7 +280,7 @@ class CascadeStereo(nn.Module):
         for k, stage in enumerate(self.stages):
             with timer(f"stage{k + 1}"):
                 spec = stage.spec
-                lf, rf = views[k]
+                lf, right_views = views[k][0], [views[k][1]]
                 views[k] = None
                 if k == 0:
                     hypotheses = None
@@ -281,11 +293,8 @@ class CascadeStereo(nn.Module):
                     hypotheses = residual_hypotheses(center, spec.planes, spec.interval, max_disparity, spread)
                     if spec.candidates:
                         hypotheses = candidate_hypotheses(hypotheses, center, spec, max_disparity)
-                hypotheses, volume = stage.hypotheses_and_volume(lf, rf, hypotheses)
-                del rf
-                outputs.append(stage(lf[0], volume, hypotheses, max_disparity, all_heads,
+                outputs.append(stage(lf, right_views, hypotheses, max_disparity, all_heads,
                                      single_modal=single_modal_training or not self.training))
-                del volume
                 if self.refinement is not None and k == len(self.stages) - 1:
                     outputs[-1] = self.refined(outputs[-1], stage, lf[0], left, right, all_heads)
         last = outputs[-1]
@@ -300,7 +309,7 @@ class CascadeStereo(nn.Module):
 
         Training runs both views as one batch (batch-norm statistics over both). Inference runs
         them one at a time: the pyramid's peak is half as high, and each view's features are
-        their own tensors, so a stage releases the right view's once its volume is built."""
+        their own tensors, so a stage frees the right view's once its volume is built."""
         if self.training:
             batch = left.shape[0]
             both = self.features(torch.cat([left, right], dim=0))

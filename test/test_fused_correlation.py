@@ -134,11 +134,11 @@ def test_refining_stages_fuse_their_volumes(preset, index):
         span = (max(spec.windows) - 1) * spec.interval / spec.stride
         assert float((hypotheses.amax(1) - hypotheses.amin(1)).max()) / spec.stride > window_taps(span)
     planes = volume_hypotheses(hypotheses, spec.upsample_planes) / spec.stride
-    taps = stage.window_taps(planes)
+    taps = stage.volume.window_taps(planes)
     assert taps > 0
     if not spec.spread:
         assert taps == window_taps((max(spec.windows) - 1) * spec.upsample_planes * spec.interval / spec.stride)
-    volume = stage.cost_volume((feats[0], None), (feats[1], None), planes, None)
+    volume = stage.volume.cost_volume((feats[0], None), (feats[1], None), planes, None)
     unit = [normalize_groups(f, spec.groups) for f in feats]
     expected = _reference(unit[0], unit[1], planes, spec.groups)
     assert torch.allclose(volume, expected, atol=1e-12)
@@ -150,8 +150,7 @@ def test_first_stage_builds_its_uniform_planes():
     g = torch.Generator().manual_seed(5)
     feats = [torch.randn(1, spec.channels, 4, 32, generator=g) for _ in range(2)]
     with torch.no_grad():
-        hypotheses, volume = stage.hypotheses_and_volume((feats[0], None), (feats[1], None), None)
-        out = stage(feats[0], volume, hypotheses, 192.0)
+        out = stage((feats[0], None), [(feats[1], None)], None, 192.0)
     assert out.hypotheses.shape == (1, spec.planes, 4, 32)
     assert torch.equal(out.hypotheses[0, :, 0, 0], torch.arange(spec.planes) * spec.interval)
     assert math.isclose(out.probability.sum(dim=1).mean().item(), 1.0, rel_tol=1e-5)
