@@ -62,6 +62,27 @@ def test_inference_runs_each_views_pyramid_alone_as_the_batch_would(name):
             torch.testing.assert_close(torch.cat([lf[1], rf[1]]), concat, rtol=1e-4, atol=1e-5)
 
 
+def test_each_stage_frees_the_right_views_features_before_its_regularisation():
+    import weakref
+
+    preset = load_preset("gwcnet_cas")
+    torch.manual_seed(0)
+    model = build_model(preset).eval()
+    m = preset.input_multiple
+    left, right = torch.rand(2, 1, 3, 2 * m, 3 * m)
+    pyramids = []
+    model.features.register_forward_hook(
+        lambda _m, _i, out: pyramids.append([weakref.ref(f) for f, _ in out]))
+    alive = []
+    for k, stage in enumerate(model.stages):
+        stage.regularization.register_forward_pre_hook(
+            lambda _m, _i, k=k: alive.append((k, pyramids[1][k]() is not None, pyramids[0][k]() is not None)))
+    with torch.no_grad():
+        model(left, right)
+    assert len(pyramids) == 2  # one pass per view
+    assert alive == [(0, False, True), (1, False, True)]  # right freed, left kept for the upsampler
+
+
 # bf16 for the cascades only: a single-volume preset builds the volumes of its cascade's first
 # stage, and on CPUs without bf16 instructions its emulated pass took about a minute.
 _GRADIENT_CASES = [(name, precision) for name in casstereo_core.presets() for precision in ("fp32", "bf16")
