@@ -109,11 +109,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--augment", action=argparse.BooleanOptionalAction, default=True,
                         help="camera effects and training augmentations (--no-augment: clean views, "
                              "a first curriculum phase)")
-    parser.add_argument("--scenes", default="full", choices=["simple", "full", "lattices", "clutter", "detailed"],
+    parser.add_argument("--scenes", default="full",
+                        choices=["simple", "full", "lattices", "clutter", "detailed", "mixed"],
                         help="scene generator level (simple: a first curriculum phase; lattices: "
                              "full with a fifth of the non-bar objects see-through lattices; clutter: "
                              "more and smaller objects, a tenth of them lattices; detailed: full with "
-                             "photo and noise textures never magnified past a pixel)")
+                             "photo and noise textures never magnified past a pixel; mixed: full and "
+                             "detailed scenes in turn)")
     parser.add_argument("--low-noise", type=float, default=0.0,
                         help="share of training pairs with a quarter of the sensor noise (a well-lit, "
                              "low-gain camera, like the DSLR-made Middlebury scenes; 0: all at the "

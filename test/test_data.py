@@ -297,3 +297,17 @@ def _local_contrast(config: SceneConfig) -> float:
 def test_detailed_scenes_keep_more_texture_detail() -> None:
     from casstereo_core.data import SCENE_SETS
     assert _local_contrast(SCENE_SETS["detailed"]) > 1.2 * _local_contrast(SCENE_SETS["full"])
+
+
+def test_mixed_scenes_take_full_and_detailed_in_turn_by_seed() -> None:
+    from casstereo_core.data import SCENE_SETS
+    from casstereo_core.data.scenes import SceneMix
+    mixed = SCENE_SETS["mixed"]
+    for seed in (10, 11):
+        own = SCENE_SETS["full" if seed % 2 == 0 else "detailed"]
+        other = SCENE_SETS["detailed" if seed % 2 == 0 else "full"]
+        sample = render_pair(seed, 48, 96, 64.0, config=mixed, augment=False)
+        assert np.array_equal(sample.left, render_pair(seed, 48, 96, 64.0, config=own, augment=False).left)
+        assert not np.array_equal(sample.left, render_pair(seed, 48, 96, 64.0, config=other, augment=False).left)
+    with pytest.raises(ValueError, match="at least one"):
+        SceneMix(())

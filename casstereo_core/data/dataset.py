@@ -8,13 +8,14 @@ from torch.utils.data import Dataset
 
 from .camera import training_effects
 from .heldout import HELDOUT_SEED_BASE
-from .scenes import SceneConfig, StereoSample, render_scene
+from .scenes import SceneConfig, SceneMix, StereoSample, render_scene
 
 _AUGMENT_STREAM = 1
 
 
 def render_pair(seed: int, height: int, width: int, max_disparity: float = 192.0,
-                config: SceneConfig | None = None, augment: bool = True, low_noise: float = 0.0) -> StereoSample:
+                config: SceneConfig | SceneMix | None = None, augment: bool = True,
+                low_noise: float = 0.0) -> StereoSample:
     """Render scene ``seed`` (HxW). ``augment`` adds camera effects and training augmentations
     (``low_noise``: the chance of a pair with less sensor noise, see ``training_effects``);
     the scene geometry and ground truth do not depend on them."""
@@ -34,7 +35,7 @@ class ProceduralStereoDataset(Dataset):
     """Map-style dataset: item i is the pair rendered from seed ``base_seed + i``."""
 
     def __init__(self, num_samples: int, height: int, width: int, max_disparity: float = 192.0,
-                 base_seed: int = 0, config: SceneConfig | None = None, augment: bool = True,
+                 base_seed: int = 0, config: SceneConfig | SceneMix | None = None, augment: bool = True,
                  low_noise: float = 0.0) -> None:
         if num_samples < 0:
             raise ValueError(f"num_samples must be non-negative, got {num_samples}")

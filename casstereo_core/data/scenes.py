@@ -93,20 +93,38 @@ class SceneConfig:
             raise ValueError(f"SceneConfig.{name} must satisfy {low} <= low <= high <= {high}, got {(lo, hi)}")
 
 
+@dataclass(frozen=True)
+class SceneMix:
+    """Scene configurations taken in turn: seed s renders with ``configs[s % len(configs)]``."""
+
+    configs: tuple[SceneConfig, ...]
+
+    def __post_init__(self) -> None:
+        if not self.configs:
+            raise ValueError("SceneMix needs at least one SceneConfig")
+
+    def choose(self, seed: int) -> SceneConfig:
+        return self.configs[seed % len(self.configs)]
+
+
 # Curriculum levels (Mayer et al.: simple scenes first, then the full generator). "simple":
 # few objects, rare rooms, thin structures, holes and flat patches, and at most half the range.
 # "lattices": the full generator with a fifth of the objects other than thin bars made
 # lattices, the see-through structures (chairs, shelves, railings, wheels) where a coarse stage
 # merges foreground and background; "clutter": up to 48 objects down to 3 % of the image's
 # side (the shelves, tools and boxes of indoor scenes; nearly twice the depth edges of "full"),
-# a tenth of them lattices. Both are training only: the held-out set stays "full".
-SCENE_SETS = {
+# a tenth of them lattices; "detailed": the full generator with textures never magnified past
+# a pixel; "mixed": "full" and "detailed" scenes in turn, by seed. All but "full" are training
+# only: the held-out set stays "full".
+_DETAILED = SceneConfig(texture_scales=TextureScales(photo_zoom_log2=(-3.0, 0.0), noise_cell_log2=(0.0, 3.0)))
+SCENE_SETS: dict[str, SceneConfig | SceneMix] = {
     "simple": SceneConfig(object_count=(2, 8), p_room=0.2, p_thin=0.05, p_holes=0.05, p_textureless=0.03,
                           p_small_range=0.1, p_beyond_range=0.0, main_range=(0.1, 0.5)),
     "full": SceneConfig(),
     "lattices": SceneConfig(p_lattice=0.2),
     "clutter": SceneConfig(object_count=(16, 48), object_size=(0.03, 0.8), p_lattice=0.1),
-    "detailed": SceneConfig(texture_scales=TextureScales(photo_zoom_log2=(-3.0, 0.0), noise_cell_log2=(0.0, 3.0))),
+    "detailed": _DETAILED,
+    "mixed": SceneMix((SceneConfig(), _DETAILED)),
 }
 
 
@@ -638,14 +656,17 @@ def render_layers(layers: list[Layer], height: int, width: int, seed: int = 0) -
 
 
 def render_scene(seed: int, height: int, width: int, max_disparity: float = 192.0,
-                 config: SceneConfig | None = None) -> StereoSample:
-    """Render the clean (camera-effect free) stereo pair of scene ``seed`` with both-view ground truth."""
+                 config: SceneConfig | SceneMix | None = None) -> StereoSample:
+    """Render the clean (camera-effect free) stereo pair of scene ``seed`` with both-view ground
+    truth (a ``SceneMix`` renders with the configuration it chooses for the seed)."""
     if not (isinstance(seed, (int, np.integer)) and seed >= 0):
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     if height < 8 or width < 8:
         raise ValueError(f"image size must be at least 8x8, got {height}x{width}")
     if not max_disparity > 0:
         raise ValueError(f"max_disparity must be positive, got {max_disparity}")
+    if isinstance(config, SceneMix):
+        config = config.choose(int(seed))
     rng = np.random.default_rng([int(seed), 0])
     layers = build_layers(rng, config or SceneConfig(), height, width, float(max_disparity))
     return render_layers(layers, height, width, int(seed))
