@@ -3,8 +3,9 @@
     python scripts/peak_memory_by_block.py gwcnet_cas [--size 1280x720] [--threads 2]
 
 Prints the process's peak RSS above its RSS once the model and images are loaded, after the
-features and after each stage's cost volume, regularisation and whole stage: where a network's
-activation peak comes from (`casstereo bench` reports only the total). Run each preset in a
+features of each view (inference runs them one at a time) and after each stage's cost
+volume, regularisation and whole stage: where a network's activation peak comes from
+(`casstereo bench` reports only the total). Run each preset in a
 fresh process; the figures vary by some tens of MB from run to run.
 """
 from __future__ import annotations
@@ -39,7 +40,9 @@ def main(argv: list[str] | None = None) -> int:
     def record(name: str):
         return lambda *_: rows.append((name, peak_mb() - loaded))
 
-    model.features.register_forward_hook(record("features"))
+    views = iter(("left", "right"))
+    model.features.register_forward_hook(lambda *_: rows.append((f"{next(views)} view's features",
+                                                                 peak_mb() - loaded)))
     for k, stage in enumerate(model.stages, start=1):
         stage.regularization.register_forward_pre_hook(record(f"stage{k} volume"))
         stage.regularization.register_forward_hook(record(f"stage{k} regularization"))
