@@ -3,6 +3,7 @@ import argparse
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -121,8 +122,11 @@ def test_two_ranks_under_torchrun_stop_together_on_the_time_budget(tmp_path):
     """Ranks reach --minutes at different times; they agree on the step to stop at, or the
     first to leave would hang the other in the gradient all-reduce."""
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
+    with socket.socket() as probe:  # a port free now, not one derived from the pid
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
     done = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2",
-                           "--master-port", str(29500 + os.getpid() % 1000), "-m", "casstereo_core.cli", "train",
+                           "--master-port", str(port), "-m", "casstereo_core.cli", "train",
                            "--out", str(tmp_path), *SMALL, "--minutes", "0.1", "--steps", "100000"],
                           env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-800:]
