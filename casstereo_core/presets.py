@@ -155,9 +155,10 @@ class Preset:
 
     def additions_over(self, saved: Preset) -> list[str] | None:
         """Module prefixes of the optional parts (refinement, stages' volume filters, stages'
-        neighbour candidates) this preset has and ``saved`` lacks, when ``saved`` is this
-        network with only those left out (its weights start this preset, those parts
-        untrained); None when it differs in anything else."""
+        neighbour candidates, more stacked hourglasses in a 3D stage) this preset has and
+        ``saved`` lacks, when ``saved`` is this network with only those left out (its weights
+        start this preset, those parts untrained, a stack's new hourglasses as identities:
+        ``CostRegularization.continue_stack``); None when it differs in anything else."""
         if len(saved.stages) != len(self.stages):
             return None
         if saved.refinement is not None and saved.refinement != self.refinement:
@@ -171,6 +172,10 @@ class Preset:
             if mine.candidates and not theirs.candidates:
                 mine = dataclasses.replace(mine, candidates=0, candidate_radius=0)
                 fresh.append(f"stages.{k}.regularization.candidate_scoring.")
+            if mine.aggregation == "3d" and mine.hourglasses > theirs.hourglasses >= 1:
+                fresh += [f"stages.{k}.regularization.{part}.{i}."
+                          for i in range(theirs.hourglasses, mine.hourglasses) for part in ("hourglasses", "heads")]
+                mine = dataclasses.replace(mine, hourglasses=theirs.hourglasses)
             stages.append(mine)
         same = dataclasses.replace(self.cascade(), stages=tuple(stages)).over_all_planes() == saved.cascade()
         return fresh if same else None

@@ -71,6 +71,17 @@ class Hourglass(nn.Module):
         u2 = F.relu(self.up2(_resize(d2, d1)) + self.skip1(d1), inplace=True)
         return F.relu(self.up1(_resize(u2, x)) + self.skip0(x), inplace=True)
 
+    def become_identity(self) -> None:
+        """Return its input (which is non-negative, after a ReLU): the decoder's last batch
+        norm outputs zero and the outer skip is the identity. Gradients still reach that batch
+        norm's scale, so training grows the hourglass from there."""
+        with torch.no_grad():
+            norm = self.up1[1]
+            norm.weight.zero_()
+            norm.bias.zero_()
+            self.skip0.weight.zero_()
+            self.skip0.weight[:, :, 0, 0, 0].copy_(torch.eye(self.skip0.weight.shape[0]))
+
 
 def head_inputs(x: torch.Tensor, hourglasses: nn.ModuleList, all_heads: bool) -> list[tuple[int, torch.Tensor]]:
     """Run the stacked hourglasses: (head index, input) of each head to score (only the
@@ -110,6 +121,14 @@ class CostRegularization(nn.Module):
         self.heads = nn.ModuleList(
             nn.Sequential(conv3d_bn(channels, channels), Conv3d(channels, 1, 3, 1, 1, bias=False))
             for _ in range(max(hourglasses, 1)))
+
+    def continue_stack(self, trained: int) -> None:
+        """Make hourglasses ``trained`` onwards identities and their heads copies of head
+        ``trained - 1``, so that a stack grown from trained weights of ``trained`` hourglasses
+        scores as they did."""
+        for i in range(trained, len(self.hourglasses)):
+            self.hourglasses[i].become_identity()
+            self.heads[i].load_state_dict(self.heads[trained - 1].state_dict())
 
     def forward(self, volume: torch.Tensor, all_heads: bool = False) -> list[torch.Tensor]:
         """volume: B x Cin x D x H x W. Returns scores B x D x H x W, last head last."""

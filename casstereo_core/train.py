@@ -30,6 +30,7 @@ from .ema import WeightEMA
 from .loss import cascade_loss, valid_mask
 from .presets import Preset, load_preset, preset_from_json
 from .progress import progress
+from .regularization import CostRegularization
 from .stop_signals import stop_requests
 from .weights import load_into, read_weights, save_weights
 
@@ -275,6 +276,10 @@ def init_from(model: CascadeStereo, path: Path, preset: Preset) -> tuple[list[di
         verb = "starts" if len(fresh) == 1 else "start"
         print(f"--init {path}: preset {saved.name!r} has the run's cascade; {parts} {verb} untrained")
     load_into(model, tensors, str(path), tuple(fresh))
+    for k, (stage, theirs) in enumerate(zip(model.stages, saved.stages)):
+        if isinstance(stage.regularization, CostRegularization) and theirs.hourglasses < stage.spec.hourglasses:
+            stage.regularization.continue_stack(theirs.hourglasses)
+            print(f"stage {k + 1}: the added hourglasses start as identities, their heads as copies of the last trained one")
     run: dict = {"weights": str(path), "hardware": metadata.get("hardware", "unknown"), "train_minutes": 0.0}
     run.update({key: json.loads(metadata[key]) for key in ("recipe", "steps", "train_minutes") if key in metadata})
     return [*json.loads(metadata.get("history", "[]")), run], bool(fresh)

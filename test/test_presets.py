@@ -116,7 +116,7 @@ def test_refinement_is_part_of_the_network_and_survives_json():
 
 
 def test_added_parts_are_named_by_their_modules():
-    """Weights of light_cas start light_cas_refine, light_cas_hybrid or light_cas_candidates
+    """Weights of light_cas start light_cas_refine, light_cas_hybrid, light_cas_candidates or light_cas_stacked
     (their added parts untrained); no other pairing passes."""
     import dataclasses
     light, refined, hybrid = (load_preset(n) for n in ("light_cas", "light_cas_refine", "light_cas_hybrid"))
@@ -131,6 +131,10 @@ def test_added_parts_are_named_by_their_modules():
     assert light.additions_over(candidates) is None
     wider = dataclasses.replace(hybrid, stages=(*hybrid.stages[:2], dataclasses.replace(hybrid.stages[2], planes=16)))
     assert wider.additions_over(light) is None
+    stacked = load_preset("light_cas_stacked")
+    assert stacked.additions_over(light) == ["stages.0.regularization.hourglasses.1.",
+                                             "stages.0.regularization.heads.1."]
+    assert light.additions_over(stacked) is None and stacked.additions_over(candidates) is None
 
 
 def test_base_extends_another_preset_and_names_its_problems():

@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -190,6 +191,28 @@ def test_candidates_are_added_to_trained_weights_and_trained_alone(tmp_path, cap
     assert "the stages.2.regularization.candidate_scoring starts untrained" in capsys.readouterr().out
     a, b = load_file(str(first)), load_file(str(tmp_path / "b" / "model.safetensors"))
     assert all(torch.equal(a[k], b[k]) for k in a) and any(".candidate_scoring." in k for k in b)
+
+
+def test_a_stacked_hourglass_grows_from_trained_weights(tmp_path, capsys):
+    """light_cas weights start light_cas_stacked with the same disparities (its second
+    first-stage hourglass an identity); training the first stage alone then moves it."""
+    from casstereo_core import StereoEstimator
+    from casstereo_core.data import heldout_set
+    assert _train(tmp_path / "a", "--stop-after", "1") == 0
+    first = tmp_path / "a" / "model.safetensors"
+    assert _train(tmp_path / "b", "--preset", "light_cas_stacked", "--init", str(first), "--stop-after", "0") == 0
+    assert "stage 1: the added hourglasses start as identities" in capsys.readouterr().out
+    pair = heldout_set(1, 64, 128, max_disparity=48)[0]
+    light, stacked = (StereoEstimator.from_pretrained(weights=w) for w in (first, tmp_path / "b" / "model.safetensors"))
+    a, b = (e.predict(pair.left, pair.right, max_disparity=48).disparity for e in (light, stacked))
+    assert np.abs(a - b).max() < 1e-4
+    assert _train(tmp_path / "c", "--preset", "light_cas_stacked", "--init", str(first),
+                  "--train-only", "stages.0", "--stop-after", "2") == 0
+    before = load_file(str(tmp_path / "b" / "model.safetensors"))
+    after = torch.load(tmp_path / "c" / "checkpoint.pt", weights_only=True)["model"]
+    grown = "stages.0.regularization.hourglasses.1.up1.1.weight"
+    assert torch.all(before[grown] == 0) and torch.any(after[grown] != 0)
+    assert all(torch.equal(before[k], after[k]) for k in before if not k.startswith("stages.0."))
 
 
 def test_the_third_stage_and_its_features_train_alone(tmp_path, capsys):
