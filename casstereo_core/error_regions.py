@@ -11,6 +11,8 @@ region each, tested in this order:
 - flat: the left image's 9x9 standard deviation is under 4 grey levels, so matching
   cannot place the pixel and its disparity has to come from context;
 - textured: the rest, where matching alone can work.
+
+``Carryover`` tells, per region, how many of the last stage's errors the first stage made.
 """
 from __future__ import annotations
 
@@ -29,6 +31,7 @@ FLAT_STD = 4.0
 EDGE_STEP = 1.0
 EDGE_RADIUS = 3
 WINDOW = 9
+COARSE_PX = 4.0  # px: a gross first-stage error (``Carryover``)
 
 
 def region_masks(left: np.ndarray, disparity: np.ndarray, occlusion: np.ndarray) -> dict[str, np.ndarray]:
@@ -92,6 +95,36 @@ class RegionErrors:
         rows = [(name, 100.0 * self.pixels[name] / pixels, 100.0 * self.bad[name] / max(self.pixels[name], 1),
                  100.0 * self.bad[name] / bad) for name in REGIONS]
         return rows + [("all", 100.0, 100.0 * sum(self.bad.values()) / pixels, 100.0)]
+
+
+@dataclass
+class Carryover:
+    """Per region, the pixels the first stage puts more than ``COARSE_PX`` off, and how many of
+    them are still bad-2 after the last stage: the errors the refining stages keep."""
+
+    pixels: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REGIONS, 0))
+    coarse: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REGIONS, 0))
+    kept: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REGIONS, 0))
+
+    def add(self, first: np.ndarray, last: np.ndarray, left: np.ndarray, disparity: np.ndarray,
+            occlusion: np.ndarray) -> None:
+        """first, last: H x W dense disparities of the first and the last stage; the rest as
+        ``region_masks``."""
+        truth = np.nan_to_num(disparity)
+        coarse = np.abs(first - truth) > COARSE_PX
+        kept = coarse & (np.abs(last - truth) > 2.0)
+        for name, mask in region_masks(left, disparity, occlusion).items():
+            self.pixels[name] += int(mask.sum())
+            self.coarse[name] += int((coarse & mask).sum())
+            self.kept[name] += int((kept & mask).sum())
+
+    def rows(self) -> list[tuple[str, float, float]]:
+        """(region, % of its pixels more than COARSE_PX off after the first stage, % of its
+        pixels among those and still bad-2 after the last), then "all"."""
+        totals = [sum(counts.values()) for counts in (self.pixels, self.coarse, self.kept)]
+        return [(name, 100.0 * coarse / max(pixels, 1), 100.0 * kept / max(pixels, 1))
+                for name, pixels, coarse, kept in
+                [*((n, self.pixels[n], self.coarse[n], self.kept[n]) for n in REGIONS), ("all", *totals)]]
 
 
 @dataclass(frozen=True)

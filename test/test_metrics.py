@@ -139,6 +139,24 @@ def test_error_regions_partition_the_valid_pixels_and_attribute_errors():
     assert sum(share for name, (share, _, _) in rows.items() if name != "all") == pytest.approx(100.0)
 
 
+def test_carryover_counts_the_first_stages_gross_errors_the_last_keeps():
+    from casstereo_core.data import render_pair
+    from casstereo_core.error_regions import Carryover, region_masks
+
+    s = render_pair(11, 96, 192, 60.0)
+    masks = region_masks(s.left, s.disparity, s.occlusion)
+    truth = np.nan_to_num(s.disparity)
+    first = np.where(masks["flat"] | masks["textured"], truth + 5.0, truth + 3.0)  # only > 4 px is gross
+    last = np.where(masks["flat"], truth + 2.5, truth)  # the flat pixels stay bad-2, the rest are mended
+    counts = Carryover()
+    counts.add(first, last, s.left, s.disparity, s.occlusion)
+    rows = {name: (coarse, kept) for name, coarse, kept in counts.rows()}
+    assert rows["flat"] == (100.0, 100.0) and rows["textured"] == (100.0, 0.0)
+    assert rows["occluded"] == (0.0, 0.0) and rows["near a depth edge"] == (0.0, 0.0)
+    share = masks["flat"].sum() / (masks["flat"] | masks["textured"]).sum()
+    assert rows["all"][1] == pytest.approx(rows["all"][0] * share)
+
+
 def test_holes_in_the_ground_truth_are_no_depth_edges():
     from casstereo_core.error_regions import region_masks
 

@@ -417,19 +417,24 @@ def test_error_regions_script_tables_network_and_sgbm(tmp_path):
     from test_evaluate import textured_pair, write_middlebury_scene
     write_middlebury_scene(tmp_path / "mb" / "Alpha", textured_pair("Alpha", 64, 128, 12, 1), ndisp=40)
     script = Path(__file__).resolve().parent.parent / "scripts" / "error_regions.py"
-    done = subprocess.run([sys.executable, str(script), "--pairs", "1", "--data", str(tmp_path / "mb")],
+    done = subprocess.run([sys.executable, str(script), "--pairs", "1", "--data", str(tmp_path / "mb"), "--stages"],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert "held-out synthetic, 1 pairs" in done.stdout and "mb, 1 pairs (0 skipped)" in done.stdout
     tables = [t for t in done.stdout.split("\n\n") if t.startswith("| region")]
-    assert len(tables) == 2
-    for table in tables:
+    assert len(tables) == 4  # per source: the regions, then the stages
+    for table, stage_table in zip(tables[::2], tables[1::2]):
         rows = [line.split("|")[1:-1] for line in table.splitlines()][2:]
         assert [r[0].strip() for r in rows] == ["out of view", "occluded", "near a depth edge", "flat",
                                                "textured", "all"]
         shares = [float(r[1]) for r in rows[:-1]]
         assert sum(shares) == pytest.approx(100.0, abs=0.3)
         assert 0.0 <= float(rows[-1][2]) < 100.0 and 0.0 <= float(rows[-1][4]) < 100.0
+        stage_rows = [line.split("|")[1:-1] for line in stage_table.splitlines()][2:]
+        assert "stage 3 bad-2 %" in stage_table and len(stage_rows) == 6
+        for row, stage_row in zip(rows, stage_rows):  # the last stage is the network's disparity
+            assert stage_row[0] == row[0] and float(stage_row[3]) == float(row[2])
+            assert float(stage_row[5]) <= float(stage_row[4]) <= float(stage_row[1]) + 1e-9
 
 
 def test_occlusion_from_disparity_finds_what_the_z_buffers_hide():
