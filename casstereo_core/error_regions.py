@@ -121,10 +121,10 @@ class Carryover:
     def rows(self) -> list[tuple[str, float, float]]:
         """(region, % of its pixels more than COARSE_PX off after the first stage, % of its
         pixels among those and still bad-2 after the last), then "all"."""
-        totals = [sum(counts.values()) for counts in (self.pixels, self.coarse, self.kept)]
+        counts = [(name, self.pixels[name], self.coarse[name], self.kept[name]) for name in REGIONS]
+        counts.append(("all", *(sum(c.values()) for c in (self.pixels, self.coarse, self.kept))))
         return [(name, 100.0 * coarse / max(pixels, 1), 100.0 * kept / max(pixels, 1))
-                for name, pixels, coarse, kept in
-                [*((n, self.pixels[n], self.coarse[n], self.kept[n]) for n in REGIONS), ("all", *totals)]]
+                for name, pixels, coarse, kept in counts]
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,8 @@
 name: light_cas_stacked
 description: >-
-  light_cas with a second stacked hourglass in its 1/8 stage's 3D regularisation: more context
-  where matching cannot place a pixel (flat regions), whose errors the refining stages keep
-  (an experiment; trained from light_cas's weights, the new hourglass starting as an identity).
+  light_cas with a second stacked hourglass in its 1/8 stage's 3D regularisation, aimed at the
+  errors that stage makes and the refining stages keep (an experiment; no weights ship for it;
+  trained from light_cas's weights, the new hourglass starting as an identity).
 backbone: light
 max_disparity: 192
 stages:
