@@ -81,11 +81,10 @@ class RegionErrors:
     pixels: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REGIONS, 0))
     bad: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REGIONS, 0))
 
-    def add(self, prediction: np.ndarray, left: np.ndarray, disparity: np.ndarray,
-            occlusion: np.ndarray) -> None:
-        """prediction H x W (dense); the rest as ``region_masks``."""
+    def add(self, prediction: np.ndarray, disparity: np.ndarray, masks: dict[str, np.ndarray]) -> None:
+        """prediction H x W (dense); disparity the ground truth; masks: ``region_masks`` of the pair."""
         wrong = np.abs(prediction - np.nan_to_num(disparity)) > 2.0
-        for name, mask in region_masks(left, disparity, occlusion).items():
+        for name, mask in masks.items():
             self.pixels[name] += int(mask.sum())
             self.bad[name] += int((wrong & mask).sum())
 
@@ -106,14 +105,14 @@ class Carryover:
     coarse: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REGIONS, 0))
     kept: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REGIONS, 0))
 
-    def add(self, first: np.ndarray, last: np.ndarray, left: np.ndarray, disparity: np.ndarray,
-            occlusion: np.ndarray) -> None:
-        """first, last: H x W dense disparities of the first and the last stage; the rest as
-        ``region_masks``."""
+    def add(self, first: np.ndarray, last: np.ndarray, disparity: np.ndarray,
+            masks: dict[str, np.ndarray]) -> None:
+        """first, last: H x W dense disparities of the first and the last stage; disparity the
+        ground truth; masks: ``region_masks`` of the pair."""
         truth = np.nan_to_num(disparity)
         coarse = np.abs(first - truth) > COARSE_PX
         kept = coarse & (np.abs(last - truth) > 2.0)
-        for name, mask in region_masks(left, disparity, occlusion).items():
+        for name, mask in masks.items():
             self.pixels[name] += int(mask.sum())
             self.coarse[name] += int((coarse & mask).sum())
             self.kept[name] += int((kept & mask).sum())

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from casstereo_core import StereoEstimator
-from casstereo_core.error_regions import COARSE_PX, Carryover, RegionErrors, analysis_sources
+from casstereo_core.error_regions import COARSE_PX, Carryover, RegionErrors, analysis_sources, region_masks
 from casstereo_core.metrics import fill_holes_background
 from casstereo_core.progress import progress
 from casstereo_core.sgbm import SGBM
@@ -39,13 +39,15 @@ def main() -> int:
         stages = [RegionErrors() for _ in estimator.preset.stages]
         carryover = Carryover()
         for p in progress(pairs, desc="regions", unit="pair"):
+            masks = region_masks(p.left, p.disparity, p.occlusion)
             out = estimator.predict(p.left, p.right, max_disparity=p.max_disparity, propagation=args.propagation)
-            ours.add(out.disparity, p.left, p.disparity, p.occlusion)
-            for counts, stage in zip(stages, out.stages):
-                counts.add(stage, p.left, p.disparity, p.occlusion)
-            carryover.add(out.stages[0], out.stages[-1], p.left, p.disparity, p.occlusion)
+            ours.add(out.disparity, p.disparity, masks)
+            if args.stages:
+                for counts, stage in zip(stages, out.stages):
+                    counts.add(stage, p.disparity, masks)
+                carryover.add(out.stages[0], out.stages[-1], p.disparity, masks)
             filled = fill_holes_background(sgbm.predict(p.left, p.right, p.max_disparity).disparity)
-            theirs.add(filled, p.left, p.disparity, p.occlusion)
+            theirs.add(filled, p.disparity, masks)
         with_propagation = ", census propagation" if args.propagation else ""
         print(f"{title}, {args.weights or 'shipped weights'}{with_propagation}; dense\n")
         print("| region | % of pixels | bad-2 % | % of all bad | SGBM bad-2 % | SGBM % of all bad |")

@@ -128,11 +128,11 @@ def test_error_regions_partition_the_valid_pixels_and_attribute_errors():
     assert masks["out of view"].any() and masks["occluded"].any() and masks["textured"].any()
 
     counts = RegionErrors()
-    counts.add(np.nan_to_num(s.disparity), s.left, s.disparity, s.occlusion)
+    counts.add(np.nan_to_num(s.disparity), s.disparity, masks)
     assert all(bad == 0.0 for _, _, bad, _ in counts.rows()[:-1])
     wrong = np.where(masks["occluded"], np.nan_to_num(s.disparity) + 3.0, np.nan_to_num(s.disparity))
     counts = RegionErrors()
-    counts.add(wrong, s.left, s.disparity, s.occlusion)
+    counts.add(wrong, s.disparity, masks)
     rows = {name: (share, bad, part) for name, share, bad, part in counts.rows()}
     assert rows["occluded"][1:] == (100.0, 100.0)
     assert rows["all"][1] == pytest.approx(rows["occluded"][0])
@@ -149,7 +149,7 @@ def test_carryover_counts_the_first_stages_gross_errors_the_last_keeps():
     first = np.where(masks["flat"] | masks["textured"], truth + 5.0, truth + 3.0)  # only > 4 px is gross
     last = np.where(masks["flat"], truth + 2.5, truth)  # the flat pixels stay bad-2, the rest are mended
     counts = Carryover()
-    counts.add(first, last, s.left, s.disparity, s.occlusion)
+    counts.add(first, last, s.disparity, masks)
     rows = {name: (coarse, kept) for name, coarse, kept in counts.rows()}
     assert rows["flat"] == (100.0, 100.0) and rows["textured"] == (100.0, 0.0)
     assert rows["occluded"] == (0.0, 0.0) and rows["near a depth edge"] == (0.0, 0.0)
