@@ -142,7 +142,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "cores the torch threads already take: rendering in the training process "
                              "between steps was faster there than a process competing for the cores)")
     parser.add_argument("--checkpoint-minutes", type=float, default=5.0)
-    parser.add_argument("--val-pairs", type=int, default=8, help="held-out pairs scored at each checkpoint")
+    parser.add_argument("--val-pairs", type=int, default=8,
+                        help="tuning pairs (never the held-out test pairs) scored at each checkpoint")
+    parser.add_argument("--keep-snapshots", action="store_true",
+                        help="also keep each checkpoint's shipped weights as snapshots/step_NNNNNN.safetensors "
+                             "(to choose among with scripts/select_weights.py)")
 
 
 def channels_last_2d(model: CascadeStereo) -> CascadeStereo:
@@ -316,7 +320,7 @@ def precision_text(precisions: list[list]) -> str:
 
 
 def validate(model: CascadeStereo, pairs: list, device: torch.device) -> tuple[float, float]:
-    """EPE and bad-2 (%) over the held-out pairs' valid pixels."""
+    """EPE and bad-2 (%) over the pairs' valid pixels."""
     from .estimator import StereoEstimator
     modes = {module: module.training for module in model.modules()}
     model.eval()
@@ -335,7 +339,7 @@ def validate(model: CascadeStereo, pairs: list, device: torch.device) -> tuple[f
 
 
 def run(args: argparse.Namespace) -> int:
-    from .data import SCENE_SETS, ProceduralStereoDataset, heldout_set
+    from .data import SCENE_SETS, TUNING_SEED_BASE, ProceduralStereoDataset, heldout_set
     from .estimator import bf16_warning, resolve_device
 
     world = int(os.environ.get("WORLD_SIZE", "1"))
@@ -395,7 +399,7 @@ def run(args: argparse.Namespace) -> int:
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
     train_mode(model, args.train_only)
 
-    dataset = ProceduralStereoDataset(10 ** 9, height, width, preset.max_disparity, base_seed=args.seed,
+    dataset = ProceduralStereoDataset(args.steps * recipe.batch, height, width, preset.max_disparity, base_seed=args.seed,
                                       config=SCENE_SETS[args.scenes], augment=args.augment,
                                       low_noise=args.low_noise)
     remaining = max(0, args.steps - step)
@@ -404,7 +408,8 @@ def run(args: argparse.Namespace) -> int:
                         num_workers=workers, worker_init_fn=_single_threaded_worker,
                         multiprocessing_context="spawn" if workers else None,
                         prefetch_factor=4 if workers else None)
-    val_pairs = heldout_set(args.val_pairs, *VAL_SIZE, preset.max_disparity) if rank == 0 else []
+    val_pairs = (heldout_set(args.val_pairs, *VAL_SIZE, preset.max_disparity, base=TUNING_SEED_BASE)
+                 if rank == 0 else [])
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "log.csv"
     new_log = not log_path.exists()
@@ -442,9 +447,12 @@ def run(args: argparse.Namespace) -> int:
         if val and val_pairs:
             val_epe, val_bad2 = validate(shipped, val_pairs, device)
             row.update(val_epe=f"{val_epe:.3f}", val_bad2=f"{val_bad2:.2f}")
-            provenance["validation"] = {"heldout_pairs": len(val_pairs), "epe": round(val_epe, 3),
+            provenance["validation"] = {"tuning_pairs": len(val_pairs), "epe": round(val_epe, 3),
                                         "bad2": round(val_bad2, 2)}
         save_weights(out / "model.safetensors", shipped.state_dict(), preset, provenance)
+        if args.keep_snapshots:
+            save_weights(out / "snapshots" / f"step_{step:06d}.safetensors", shipped.state_dict(), preset,
+                         provenance)
         log.writerow(row)
         log_file.flush()
 

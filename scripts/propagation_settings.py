@@ -14,10 +14,11 @@ import argparse
 import sys
 
 from casstereo_core import StereoEstimator, propagation
-from casstereo_core.data import TUNING_SEED_BASE, heldout_set
-from casstereo_core.evaluate import SYNTHETIC_HEIGHT, SYNTHETIC_MAX_DISPARITY, SYNTHETIC_WIDTH
+from casstereo_core.data import TUNING_SEED_BASE
+from casstereo_core.evaluate import SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH
 from casstereo_core.metrics import MetricAccumulator
 from casstereo_core.progress import progress
+from casstereo_core.selection import tuning_pairs
 
 DEFAULT_SETTINGS = [f"{m:g},{g:g},{a:g}" for m in (2, 3, 4) for g in (4, 8) for a in (3, 4, 6)] + [
     "4,8,24", "6,8,24", "8,8,24", "8,32,24"]
@@ -37,7 +38,7 @@ def main() -> int:
         print("error: each --settings entry needs three numbers: margin,gate,matched", file=sys.stderr)
         return 2
     estimator = StereoEstimator.from_pretrained()
-    pairs = heldout_set(args.pairs, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, SYNTHETIC_MAX_DISPARITY, base=TUNING_SEED_BASE)
+    pairs = tuning_pairs(args.pairs)
     scores = {s: MetricAccumulator() for s in [None, *settings]}
     for i, p in enumerate(progress(pairs, desc="tuning pairs", unit="pair")):
         network = estimator.predict(p.left, p.right).disparity

@@ -1,10 +1,13 @@
-"""Evaluate a training run's weights and ship them as the package's default weights.
+"""Choose among trained weights on the tuning pairs and ship the best as its preset's weights.
 
-    python scripts/ship_weights.py runs/light_cas [--synthetic 40] [--data out/real] [--out out/ship]
+    python scripts/ship_weights.py RUN_OR_WEIGHTS... [--tuning 40] [--synthetic 40]
+                                   [--data out/real] [--out out/ship]
 
-Scores the run's model.safetensors and tuned SGBM on the held-out synthetic set (and any
-real-pair folders), then writes casstereo_core/weights/<preset>.safetensors with the run's
-provenance plus the evaluation table in its metadata, and the report under --out.
+Scores every candidate (a weights file, or a run folder's snapshots and model.safetensors) and
+the preset's shipped weights on the tuning pairs, and ships the best candidate only if it beats
+the shipped weights there (lower bad-2). The choice never looks at the held-out set or at real
+pairs: those are scored afterwards, for the chosen weights and tuned SGBM, and only reported
+(in the report under --out and in the shipped file's metadata).
 """
 from __future__ import annotations
 
@@ -17,6 +20,7 @@ from casstereo_core import StereoEstimator
 from casstereo_core.evaluate import (NETWORK_NAME, SGBM_NAME, default_sources, evaluate_sources,
                                      sources_markdown, sources_summary)
 from casstereo_core.imageio import write_bytes_atomic
+from casstereo_core.selection import TuningScore, candidate_weights, score_weights, tuning_pairs
 from casstereo_core.sgbm import SGBM
 from casstereo_core.weights import read_weights, runnable_preset, save_weights, shipped_weights
 
@@ -28,7 +32,7 @@ def _rounded(metrics: dict[str, float]) -> dict[str, float]:
 
 
 def evaluate(weights: Path, synthetic: int, data: list[Path], out: Path) -> dict[str, dict]:
-    """Source title -> {method -> metrics} for the synthetic set and each data folder."""
+    """Source title -> {method -> metrics} for the held-out synthetic set and each data folder."""
     methods = {NETWORK_NAME: StereoEstimator.from_pretrained(weights=weights), SGBM_NAME: SGBM()}
     reports = evaluate_sources(methods, default_sources(synthetic, data), out / "panels")
     write_bytes_atomic(out / "eval.md", sources_markdown(reports).encode())
@@ -37,29 +41,68 @@ def evaluate(weights: Path, synthetic: int, data: list[Path], out: Path) -> dict
             for title, report in reports.items()}
 
 
+def one_preset(candidates: list[Path]) -> str:
+    """The preset all candidates hold."""
+    names = {read_weights(path)[1].name for path in candidates}
+    if len(names) != 1:
+        raise ValueError(f"the candidates hold several presets ({', '.join(sorted(names))}); "
+                         f"choose among weights of one preset")
+    return names.pop()
+
+
+def choose(candidates: list[Path], current: Path, tuning: int) -> tuple[TuningScore, TuningScore | None]:
+    """The best candidate on the tuning pairs, and the score of ``current`` (the weights it
+    would replace; None if that file does not exist); prints the table."""
+    candidates = [path for path in candidates if path.resolve() != current.resolve()]
+    if not candidates:
+        raise ValueError(f"the only candidate is {current}, the file it would replace")
+    scores = score_weights(candidates + ([current] if current.is_file() else []), tuning_pairs(tuning))
+    print(f"\ntuning pairs: {tuning}\n\n| weights | EPE | bad-2 (%) |\n| --- | ---: | ---: |")
+    for score in scores:
+        mark = " (current)" if score.weights == current else ""
+        print(f"| {score.weights}{mark} | {score.epe:.3f} | {score.bad2:.2f} |")
+    best = next(s for s in scores if s.weights != current)
+    shipped = next((s for s in scores if s.weights == current), None)
+    return best, shipped
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("run", type=Path)
-    parser.add_argument("--synthetic", type=int, default=40)
-    parser.add_argument("--data", type=Path, nargs="*", default=[])
+    parser.add_argument("candidates", type=Path, nargs="+", help="weights files or training run folders")
+    parser.add_argument("--tuning", type=int, default=40, help="tuning pairs the choice is made on")
+    parser.add_argument("--synthetic", type=int, default=40, help="held-out pairs reported")
+    parser.add_argument("--data", type=Path, nargs="*", default=[], help="real-pair folders reported")
+    parser.add_argument("--into", type=Path, default=None,
+                        help="the weights file to beat and replace (default: the package's file for the preset)")
     parser.add_argument("--out", type=Path, default=Path("out/ship"))
     args = parser.parse_args(argv)
-    weights = args.run / "model.safetensors"
     try:
-        tensors, preset, metadata = read_weights(weights)
-        preset = runnable_preset(preset, weights)  # the package's inference settings, as shipped
+        candidates = candidate_weights(args.candidates)
+        preset_name = one_preset(candidates)
+        target = args.into or shipped_weights(preset_name)
+        if target.is_file() and read_weights(target)[1].name != preset_name:
+            raise ValueError(f"{target} holds preset {read_weights(target)[1].name!r}, the candidates {preset_name!r}")
+        best, current = choose(candidates, target, args.tuning)
+        if current is not None and best.bad2 >= current.bad2:
+            print(f"nothing shipped: the best candidate, {best.weights} ({best.bad2:.2f} %), "
+                  f"does not beat {target} ({current.bad2:.2f} %) on the tuning pairs")
+            return 0
+        tensors, preset, metadata = read_weights(best.weights)
+        preset = runnable_preset(preset, best.weights)  # the package's inference settings, as shipped
         args.out.mkdir(parents=True, exist_ok=True)
-        results = evaluate(weights, args.synthetic, args.data, args.out)
+        results = evaluate(best.weights, args.synthetic, args.data, args.out)
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    provenance = {k: v for k, v in metadata.items() if k not in ("format", "preset")}
+    provenance = {k: v for k, v in metadata.items() if k not in ("format", "preset", "evaluation", "selection")}
+    provenance["selection"] = {"tuning_pairs": args.tuning, "epe": round(best.epe, 3), "bad2": round(best.bad2, 2),
+                               "chosen_from": len(candidates), "file": str(best.weights)}
     provenance["evaluation"] = {"dense": True, "command": "python scripts/ship_weights.py " + " ".join(
-        itertools.chain([str(args.run), "--synthetic", str(args.synthetic)],
-                        *(["--data", str(d)] for d in args.data))), "results": results}
-    target = shipped_weights(preset.name)
+        itertools.chain(map(str, args.candidates), ["--tuning", str(args.tuning), "--synthetic", str(args.synthetic)],
+                        *(["--data", str(d)] for d in args.data), ["--into", str(args.into)] if args.into else [])),
+        "results": results}
     save_weights(target, tensors, preset, provenance)
-    print(f"shipped {target}")
+    print(f"shipped {best.weights} as {target}")
     return 0
 
 

@@ -17,10 +17,11 @@ import numpy as np
 
 from casstereo_core import StereoEstimator
 from casstereo_core.cascade import build_model
-from casstereo_core.data import TUNING_SEED_BASE, heldout_set
-from casstereo_core.evaluate import SYNTHETIC_HEIGHT, SYNTHETIC_MAX_DISPARITY, SYNTHETIC_WIDTH
+from casstereo_core.data import TUNING_SEED_BASE
+from casstereo_core.evaluate import SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH
 from casstereo_core.metrics import MetricAccumulator
 from casstereo_core.progress import progress
+from casstereo_core.selection import tuning_pairs
 
 DEFAULT_RADII = ["0,0,0", "1,1,0", "2,2,0", "4,4,0", "6,6,0", "8,8,0", "12,12,0", "4,0,0", "0,4,0",
                  "4,4,1", "4,4,2", "4,4,3"]
@@ -41,7 +42,7 @@ def main() -> int:
     if any(len(v) != len(preset.stages) or min(v) < 0 for v in variants):
         print(f"error: each --radii entry needs {len(preset.stages)} radii >= 0", file=sys.stderr)
         return 2
-    pairs = heldout_set(args.pairs, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, SYNTHETIC_MAX_DISPARITY, base=TUNING_SEED_BASE)
+    pairs = tuning_pairs(args.pairs)
     own = tuple(s.single_modal_radius for s in preset.stages)
     print(f"tuning pairs: {args.pairs} from seed {TUNING_SEED_BASE}, {SYNTHETIC_WIDTH}x{SYNTHETIC_HEIGHT}\n")
     print("| radii per stage | EPE | bad-2 (%) |")

@@ -14,10 +14,11 @@ import argparse
 import sys
 
 from casstereo_core import StereoEstimator, upsampling
-from casstereo_core.data import TUNING_SEED_BASE, heldout_set
-from casstereo_core.evaluate import SYNTHETIC_HEIGHT, SYNTHETIC_MAX_DISPARITY, SYNTHETIC_WIDTH
+from casstereo_core.data import TUNING_SEED_BASE
+from casstereo_core.evaluate import SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH
 from casstereo_core.metrics import MetricAccumulator
 from casstereo_core.progress import progress
+from casstereo_core.selection import tuning_pairs
 
 
 def main() -> int:
@@ -28,7 +29,7 @@ def main() -> int:
                         help="edge thresholds, px")
     args = parser.parse_args()
     estimator = StereoEstimator.from_pretrained(weights=args.weights)
-    pairs = heldout_set(args.pairs, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, SYNTHETIC_MAX_DISPARITY, base=TUNING_SEED_BASE)
+    pairs = tuning_pairs(args.pairs)
     scores = {s: MetricAccumulator() for s in [None, *args.spreads]}
     for spread, tally in progress(list(scores.items()), desc="settings", unit="setting"):
         estimator.model.set_edge_spread(spread)

@@ -9,14 +9,14 @@ import skimage.data
 import torch
 
 from casstereo_core.data import (
-    HELDOUT_SEED_BASE, ProceduralStereoDataset, SceneConfig, StereoSample, heldout_set, render_pair,
+    HELDOUT_SEED_BASE, TUNING_SEED_BASE, ProceduralStereoDataset, SceneConfig, StereoSample, heldout_set,
+    render_pair,
 )
 from casstereo_core.data.camera import camera_effects, training_effects
 from casstereo_core.data.scenes import make_layer, render_layers
 from casstereo_core.data.textures import FORBIDDEN_PHOTOS, PHOTO_NAMES, photo_bank, random_texture
 
 H, W, MAX_D = 96, 192, 48.0
-TRAINING_SEED_LIMIT = 10 ** 9  # the trainer draws at most this many seeds from base_seed 0
 
 
 def _arrays(sample: StereoSample) -> list[np.ndarray]:
@@ -236,13 +236,16 @@ def test_textures_are_deterministic_uint8() -> None:
 def test_heldout_set_is_deterministic_and_outside_training_seeds() -> None:
     first, again = heldout_set(2, 48, 96, 32.0), heldout_set(2, 48, 96, 32.0)
     assert [s.seed for s in first] == [HELDOUT_SEED_BASE, HELDOUT_SEED_BASE + 1]
-    assert HELDOUT_SEED_BASE >= TRAINING_SEED_LIMIT
+    tuning = heldout_set(2, 48, 96, 32.0, base=TUNING_SEED_BASE)
+    assert [s.seed for s in tuning] == [TUNING_SEED_BASE, TUNING_SEED_BASE + 1]
+    assert not np.array_equal(tuning[0].left, first[0].left)
     for a, b in zip(first, again):
         for x, y in zip(_arrays(a), _arrays(b)):
             np.testing.assert_array_equal(x, y)
     assert first[0].left.shape == (48, 96, 3)
-    with pytest.raises(ValueError, match="held-out"):
-        ProceduralStereoDataset(10, 48, 96, base_seed=HELDOUT_SEED_BASE - 5)
+    with pytest.raises(ValueError, match="below the tuning and held-out seeds"):
+        ProceduralStereoDataset(10, 48, 96, base_seed=TUNING_SEED_BASE - 5)
+    assert len(ProceduralStereoDataset(10, 48, 96, base_seed=TUNING_SEED_BASE - 10)) == 10
 
 
 def test_dataset_items() -> None:

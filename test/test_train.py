@@ -263,6 +263,27 @@ def test_weight_average_is_validated_shipped_and_resumed(tmp_path):
     assert "ema" not in raw_c and all(torch.equal(shipped_c[k], raw_c["model"][k]) for k in shipped_c)
 
 
+def test_snapshots_keep_each_checkpoint_and_validation_scores_the_tuning_pairs(tmp_path):
+    """--keep-snapshots writes every checkpoint's shipped weights; the logged validation is
+    that of the tuning pairs (never the held-out test pairs)."""
+    from casstereo_core.data import TUNING_SEED_BASE, heldout_set
+    from casstereo_core.estimator import StereoEstimator
+    from casstereo_core.train import VAL_SIZE, validate
+    assert _train(tmp_path, "--stop-after", "2", "--checkpoint-minutes", "0", "--keep-snapshots") == 0
+    snapshots = sorted(p.name for p in (tmp_path / "snapshots").iterdir())
+    assert snapshots == ["step_000001.safetensors", "step_000002.safetensors"]
+    last, shipped = (load_file(str(p)) for p in (tmp_path / "snapshots" / snapshots[-1], tmp_path / "model.safetensors"))
+    assert last.keys() == shipped.keys() and all(torch.equal(last[k], shipped[k]) for k in last)
+    first = load_file(str(tmp_path / "snapshots" / snapshots[0]))
+    assert any(not torch.equal(first[k], last[k]) for k in last if last[k].is_floating_point())
+    model = StereoEstimator.from_pretrained(weights=tmp_path / "model.safetensors").model
+    for base, logged in ((TUNING_SEED_BASE, True), (None, False)):
+        pairs = heldout_set(1, *VAL_SIZE, model.preset.max_disparity, **({"base": base} if base else {}))
+        epe, _ = validate(model, pairs, torch.device("cpu"))
+        row = (tmp_path / "log.csv").read_text().splitlines()[-1].split(",")
+        assert (abs(float(row[-2]) - epe) < 0.002) == logged
+
+
 def test_weight_average_starts_from_a_checkpoint_without_one(tmp_path, capsys):
     assert _train(tmp_path, "--stop-after", "1", "--ema", "0") == 0
     assert _train(tmp_path, "--stop-after", "1", "--resume") == 0

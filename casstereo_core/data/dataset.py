@@ -7,7 +7,7 @@ import torch
 from torch.utils.data import Dataset
 
 from .camera import training_effects
-from .heldout import HELDOUT_SEED_BASE
+from .heldout import TUNING_SEED_BASE
 from .scenes import SceneConfig, SceneMix, StereoSample, render_scene
 
 _AUGMENT_STREAM = 1
@@ -39,9 +39,9 @@ class ProceduralStereoDataset(Dataset):
                  low_noise: float = 0.0) -> None:
         if num_samples < 0:
             raise ValueError(f"num_samples must be non-negative, got {num_samples}")
-        if base_seed < 0 or base_seed + num_samples > HELDOUT_SEED_BASE:
+        if base_seed < 0 or base_seed + num_samples > TUNING_SEED_BASE:
             raise ValueError(f"seeds {base_seed}..{base_seed + num_samples} leave the training range "
-                             f"[0, {HELDOUT_SEED_BASE}) reserved below the held-out seeds")
+                             f"[0, {TUNING_SEED_BASE}) below the tuning and held-out seeds")
         self.num_samples = num_samples
         self.height = height
         self.width = width

@@ -7,8 +7,9 @@ import numpy as np
 from .camera import camera_effects
 from .scenes import SceneConfig, StereoSample, render_scene
 
-# Training uses seeds 0 .. ~1e8; held-out seeds start far above that, and the pairs that
-# inference settings are chosen on (never the held-out ones) between the two.
+# Training draws its seeds below TUNING_SEED_BASE. The tuning pairs, from there, are what
+# inference settings, checkpoints and shipped weights are chosen on; the held-out pairs, from
+# HELDOUT_SEED_BASE, only report.
 HELDOUT_SEED_BASE = 2_000_000_000
 TUNING_SEED_BASE = 1_500_000_000
 _CAMERA_STREAM = 2

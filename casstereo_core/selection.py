@@ -1,0 +1,61 @@
+"""Choosing among trained weights on the tuning pairs, never on the held-out or real ones.
+
+The tuning pairs are of the held-out kind (512x256, camera effects) but from their own seeds
+(``TUNING_SEED_BASE``). Checkpoints, inference settings and the weights that ship are chosen
+on them, so the held-out set and real pairs stay test data that only report.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from .data import TUNING_SEED_BASE, StereoSample, heldout_set
+from .estimator import StereoEstimator
+from .evaluate import SYNTHETIC_HEIGHT, SYNTHETIC_MAX_DISPARITY, SYNTHETIC_WIDTH
+from .metrics import MetricAccumulator
+from .progress import progress
+
+
+@dataclass(frozen=True)
+class TuningScore:
+    """One weights file's EPE (px) and bad-2 (%) over all tuning pairs' valid pixels."""
+
+    weights: Path
+    epe: float
+    bad2: float
+
+
+def tuning_pairs(count: int) -> list[StereoSample]:
+    """The first ``count`` tuning pairs, SYNTHETIC_HEIGHT x SYNTHETIC_WIDTH."""
+    return heldout_set(count, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, SYNTHETIC_MAX_DISPARITY, base=TUNING_SEED_BASE)
+
+
+def candidate_weights(paths: list[Path]) -> list[Path]:
+    """Weights files named by ``paths``: a file as it is; a training run's folder gives its
+    ``snapshots/*.safetensors`` (``train --keep-snapshots``) and its ``model.safetensors``."""
+    found: list[Path] = []
+    for path in paths:
+        if path.is_dir():
+            inside = sorted((path / "snapshots").glob("*.safetensors")) + [path / "model.safetensors"]
+            inside = [p for p in inside if p.is_file()]
+            if not inside:
+                raise FileNotFoundError(f"{path} holds no model.safetensors and no snapshots/*.safetensors")
+            found.extend(inside)
+        elif path.is_file():
+            found.append(path)
+        else:
+            raise FileNotFoundError(f"no such weights file or run folder: {path}")
+    return list(dict.fromkeys(found))
+
+
+def score_weights(weights: list[Path], pairs: list[StereoSample]) -> list[TuningScore]:
+    """Each file's scores on ``pairs``, best first (lowest bad-2, then lowest EPE)."""
+    scores = []
+    for path in progress(weights, desc="weights", unit="file"):
+        estimator = StereoEstimator.from_pretrained(weights=path)
+        tally = MetricAccumulator()
+        for i, pair in enumerate(pairs):
+            tally.add(f"pair {i}", estimator.predict(pair.left, pair.right).disparity, pair.disparity)
+        summary = tally.summary()
+        scores.append(TuningScore(path, float(summary["epe"]), float(summary["bad2"])))
+    return sorted(scores, key=lambda s: (s.bad2, s.epe))
