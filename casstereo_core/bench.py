@@ -29,6 +29,7 @@ import numpy as np
 
 from .backends import BACKENDS
 from .imageio import write_bytes_atomic, write_png
+from .plots import line_chart
 from .progress import progress
 from .stop_signals import signals_deferred
 
@@ -228,30 +229,11 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
     """Two panels (peak memory, median latency) against megapixels, one line per method."""
     ok = [r for r in results if "error" not in r]
     methods = sorted({r["method"] for r in ok})
-    colours = [tuple(int(c) for c in cv2.applyColorMap(np.uint8([[int(255 * i / max(1, len(methods) - 1))]]),
-                                                       cv2.COLORMAP_TURBO)[0, 0][::-1]) for i in range(len(methods))]
     panels = []
-    for key, label in (("peak_mb", "peak memory (MB)"), ("time", "median latency (ms)")):
-        canvas = np.full((360, 520, 3), 255, np.uint8)
-        value = (lambda r: r["peak_mb"]) if key == "peak_mb" else (lambda r: r["timings_ms"]["total"]["median"])
-        xs = [r["width"] * r["height"] / 1e6 for r in ok] or [1.0]
-        ys = [value(r) for r in ok] or [1.0]
-        x0, y0, x1, y1 = 60, 320, 500, 30
-        sx = lambda x: int(x0 + (x1 - x0) * x / max(xs))  # noqa: E731
-        sy = lambda y: int(y0 - (y0 - y1) * y / max(ys))  # noqa: E731
-        cv2.line(canvas, (x0, y0), (x1, y0), (0, 0, 0), 1)
-        cv2.line(canvas, (x0, y0), (x0, y1), (0, 0, 0), 1)
-        cv2.putText(canvas, label, (x0, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
-        cv2.putText(canvas, f"{max(ys):.0f}", (5, y1 + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
-        cv2.putText(canvas, f"{max(xs):.2f} MP", (x1 - 60, y0 + 20), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
-        for i, (method, colour) in enumerate(zip(methods, colours)):
-            points = sorted((r["width"] * r["height"] / 1e6, value(r)) for r in ok if r["method"] == method)
-            for a, b in zip(points, points[1:]):
-                cv2.line(canvas, (sx(a[0]), sy(a[1])), (sx(b[0]), sy(b[1])), colour, 2, cv2.LINE_AA)
-            for p in points:
-                cv2.circle(canvas, (sx(p[0]), sy(p[1])), 3, colour, -1)
-            cv2.putText(canvas, method, (x0 + 10, y1 + 15 + 15 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1)
-        panels.append(canvas)
+    for label, value in (("peak memory (MB)", lambda r: r["peak_mb"]),
+                         ("median latency (ms)", lambda r: r["timings_ms"]["total"]["median"])):
+        series = {m: [(r["width"] * r["height"] / 1e6, value(r)) for r in ok if r["method"] == m] for m in methods}
+        panels.append(line_chart(label, series, "MP"))
     write_png(path, np.hstack(panels))
 
 

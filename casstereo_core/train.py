@@ -27,7 +27,9 @@ from torch.utils.data import DataLoader, Sampler
 from .allocator import keep_freed_memory
 from .cascade import CascadeStereo, build_model
 from .ema import WeightEMA
+from .imageio import write_png
 from .loss import cascade_loss, valid_mask
+from .plots import line_chart
 from .presets import Preset, load_preset, preset_from_json
 from .progress import progress
 from .regularization import CostRegularization
@@ -319,6 +321,22 @@ def precision_text(precisions: list[list]) -> str:
     return ", ".join(f"{name} from step {start}" for start, name in precisions)
 
 
+def write_curves(log_path: Path, path: Path) -> None:
+    """PNG of a run's log.csv against its step: loss; training and validation EPE; bad-2."""
+    with open(log_path, newline="") as f:
+        rows = list(csv.DictReader(f))
+
+    def points(column: str) -> list[tuple[float, float]]:
+        return [(float(r["step"]), float(r[column])) for r in rows if r.get(column)]
+
+    panels = [line_chart("loss", {"training": points("loss")}, "steps", from_zero=False),
+              line_chart("EPE (px)", {"training": points("epe"), "validation": points("val_epe")}, "steps",
+                         from_zero=False),
+              line_chart("bad-2 (%)", {"training": points("bad2"), "validation": points("val_bad2")}, "steps",
+                         from_zero=False)]
+    write_png(path, np.hstack(panels))
+
+
 def validate(model: CascadeStereo, pairs: list, device: torch.device) -> tuple[float, float]:
     """EPE and bad-2 (%) over the pairs' valid pixels."""
     from .estimator import StereoEstimator
@@ -455,6 +473,7 @@ def run(args: argparse.Namespace) -> int:
                          provenance)
         log.writerow(row)
         log_file.flush()
+        write_curves(log_path, out / "curves.png")
 
     started = time.monotonic()
     last_ckpt = started

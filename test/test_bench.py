@@ -91,3 +91,19 @@ def test_bench_variants_pick_backend_and_precision():
     assert runner.backend.name == "openvino" and runner.precision == "bf16"
     with pytest.raises(ValueError, match="unknown variant 'tensorrt' in 'light_cas:tensorrt'"):
         make_runner("light_cas:tensorrt", "cpu", "fp32")
+
+
+def test_line_chart_draws_each_series_in_its_colour_across_its_span():
+    import numpy as np
+
+    from casstereo_core.plots import line_chart, series_colours
+    chart = line_chart("t", {"a": [(0.0, 1.0), (2.0, 3.0)], "b": [(1.0, 5.0), (2.0, 5.0)]}, "x", from_zero=False)
+    assert chart.shape == (360, 520, 3) and chart.dtype == np.uint8
+    colour_a, colour_b = series_colours(2)
+    assert colour_a != colour_b
+    for colour in (colour_a, colour_b):
+        assert (chart == colour).all(axis=2).sum() > 50
+    ys_of_b = np.nonzero((chart == colour_b).all(axis=2)[:, 150:])[0]
+    assert ys_of_b.min() < 40  # b holds the top of the span (5)
+    empty = line_chart("t", {"a": []}, "x")
+    assert empty.shape == (360, 520, 3)

@@ -264,8 +264,8 @@ def test_weight_average_is_validated_shipped_and_resumed(tmp_path):
 
 
 def test_snapshots_keep_each_checkpoint_and_validation_scores_the_tuning_pairs(tmp_path):
-    """--keep-snapshots writes every checkpoint's shipped weights; the logged validation is
-    that of the tuning pairs (never the held-out test pairs)."""
+    """--keep-snapshots writes every checkpoint's shipped weights; the curves PNG follows the
+    log; the logged validation is that of the tuning pairs (never the held-out test pairs)."""
     from casstereo_core.data import TUNING_SEED_BASE, heldout_set
     from casstereo_core.estimator import StereoEstimator
     from casstereo_core.train import VAL_SIZE, validate
@@ -276,6 +276,8 @@ def test_snapshots_keep_each_checkpoint_and_validation_scores_the_tuning_pairs(t
     assert last.keys() == shipped.keys() and all(torch.equal(last[k], shipped[k]) for k in last)
     first = load_file(str(tmp_path / "snapshots" / snapshots[0]))
     assert any(not torch.equal(first[k], last[k]) for k in last if last[k].is_floating_point())
+    from casstereo_core.imageio import read_image
+    assert read_image(tmp_path / "curves.png").shape == (360, 3 * 520, 3)
     model = StereoEstimator.from_pretrained(weights=tmp_path / "model.safetensors").model
     for base, logged in ((TUNING_SEED_BASE, True), (None, False)):
         pairs = heldout_set(1, *VAL_SIZE, model.preset.max_disparity, **({"base": base} if base else {}))
