@@ -148,7 +148,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="tuning pairs (never the held-out test pairs) scored at each checkpoint")
     parser.add_argument("--keep-snapshots", action="store_true",
                         help="also keep each checkpoint's shipped weights as snapshots/step_NNNNNN.safetensors "
-                             "(to choose among with scripts/select_weights.py)")
+                             "(to choose among with scripts/ship_weights.py)")
 
 
 def channels_last_2d(model: CascadeStereo) -> CascadeStereo:
