@@ -40,7 +40,8 @@ def line_chart(title: str, series: Series, x_label: str, from_zero: bool = True,
     (xa, xb), (ya, yb) = _span([p[0] for p in points], from_zero), _span([p[1] for p in points], from_zero)
 
     def at(p: tuple[float, float]) -> tuple[int, int]:
-        return int(round(x0 + (x1 - x0) * (p[0] - xa) / (xb - xa))), int(round(y0 - (y0 - y1) * (p[1] - ya) / (yb - ya)))
+        x = x0 + (x1 - x0) * (p[0] - xa) / (xb - xa)
+        return int(round(x)), int(round(y0 - (y0 - y1) * (p[1] - ya) / (yb - ya)))
 
     for text, origin in ((_label(yb), (5, y1 + 5)), (_label(ya), (5, y0)), (_label(xa), (x0, y0 + 15)),
                          (f"{_label(xb)} {x_label}", (x1 - 90, y0 + 30))):

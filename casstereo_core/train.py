@@ -417,8 +417,8 @@ def run(args: argparse.Namespace) -> int:
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
     train_mode(model, args.train_only)
 
-    dataset = ProceduralStereoDataset(args.steps * recipe.batch, height, width, preset.max_disparity, base_seed=args.seed,
-                                      config=SCENE_SETS[args.scenes], augment=args.augment,
+    dataset = ProceduralStereoDataset(args.steps * recipe.batch, height, width, preset.max_disparity,
+                                      base_seed=args.seed, config=SCENE_SETS[args.scenes], augment=args.augment,
                                       low_noise=args.low_noise)
     remaining = max(0, args.steps - step)
     loader = DataLoader(dataset, batch_size=args.batch,

@@ -272,7 +272,7 @@ def test_snapshots_keep_each_checkpoint_and_validation_scores_the_tuning_pairs(t
     assert _train(tmp_path, "--stop-after", "2", "--checkpoint-minutes", "0", "--keep-snapshots") == 0
     snapshots = sorted(p.name for p in (tmp_path / "snapshots").iterdir())
     assert snapshots == ["step_000001.safetensors", "step_000002.safetensors"]
-    last, shipped = (load_file(str(p)) for p in (tmp_path / "snapshots" / snapshots[-1], tmp_path / "model.safetensors"))
+    last, shipped = (load_file(str(tmp_path / name)) for name in (f"snapshots/{snapshots[-1]}", "model.safetensors"))
     assert last.keys() == shipped.keys() and all(torch.equal(last[k], shipped[k]) for k in last)
     first = load_file(str(tmp_path / "snapshots" / snapshots[0]))
     assert any(not torch.equal(first[k], last[k]) for k in last if last[k].is_floating_point())
