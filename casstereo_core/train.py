@@ -66,6 +66,7 @@ class Recipe:
     single_modal: bool = False
     train_only: str = ""
     low_noise: float = 0.0
+    new_lr: float | None = None
 
     def schedule(self, step: int) -> float:
         """LR factor: linear warm-up, then cosine decay to 5 % at total_steps."""
@@ -103,6 +104,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch", type=int, default=4, help="per process")
     parser.add_argument("--crop", default="256x512", help="HxW of the training pairs")
     parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--new-lr", type=float, default=None,
+                        help="learning rate of the modules --init adds to its weights (a refinement, volume "
+                             "filters, candidate scoring, stacked hourglasses; default: --lr)")
     parser.add_argument("--weight-decay", type=float, default=1e-4)
     parser.add_argument("--warmup", type=int, default=500)
     parser.add_argument("--clip", type=float, default=1.0)
@@ -190,6 +194,24 @@ def trainable(model: CascadeStereo, train_only: str) -> list[torch.nn.Parameter]
     return [p for p in model.parameters() if p.requires_grad]
 
 
+def parameter_groups(model: CascadeStereo, train_only: str, added: list[str], lr: float,
+                     new_lr: float | None) -> list[dict]:
+    """The optimiser's parameter groups: the trainable parameters at ``lr``, with those of
+    the modules --init added (``added`` prefixes) in a group of their own at ``new_lr``."""
+    params = trainable(model, train_only)
+    if new_lr is None:
+        return [{"params": params, "lr": lr}]
+    if not added:
+        raise ValueError("--new-lr sets the rate of the modules --init adds to its weights; this run adds none")
+    chosen = {id(p) for p in params}
+    new = [p for name, p in model.named_parameters() if id(p) in chosen and name.startswith(tuple(added))]
+    if not new:
+        raise ValueError(f"--new-lr: --train-only {train_only} trains none of the added modules")
+    new_ids = {id(p) for p in new}
+    groups = [{"params": [p for p in params if id(p) not in new_ids], "lr": lr}, {"params": new, "lr": new_lr}]
+    return [g for g in groups if g["params"]]
+
+
 def train_mode(model: CascadeStereo, train_only: str) -> None:
     """Training mode, except for the modules ``train_only`` freezes: their batch norms keep
     normalising with the statistics they were trained with."""
@@ -267,11 +289,11 @@ def load_checkpoint(path: Path, recipe: Recipe) -> dict:
     return state
 
 
-def init_from(model: CascadeStereo, path: Path, preset: Preset) -> tuple[list[dict], bool]:
+def init_from(model: CascadeStereo, path: Path, preset: Preset) -> tuple[list[dict], list[str]]:
     """Load weights into a new run's model: weights of the same network, or of one without
     some of the run's optional parts (``Preset.additions_over``), which start untrained.
     Returns the training history they carry (earlier runs first, that file's own run last)
-    and whether a module starts untrained."""
+    and the module prefixes that start untrained."""
     tensors, saved, metadata = read_weights(path)
     fresh: list[str] = []
     if not saved.same_network(preset):
@@ -288,7 +310,7 @@ def init_from(model: CascadeStereo, path: Path, preset: Preset) -> tuple[list[di
             print(f"stage {k + 1}: the added hourglasses start as identities, their heads as copies of the last trained one")
     run: dict = {"weights": str(path), "hardware": metadata.get("hardware", "unknown"), "train_minutes": 0.0}
     run.update({key: json.loads(metadata[key]) for key in ("recipe", "steps", "train_minutes") if key in metadata})
-    return [*json.loads(metadata.get("history", "[]")), run], bool(fresh)
+    return [*json.loads(metadata.get("history", "[]")), run], fresh
 
 
 def save_checkpoint(path: Path, state: dict) -> None:
@@ -382,7 +404,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out or f"runs/{preset.name}")
     recipe = Recipe(preset.name, args.batch * world, height, width, args.lr, args.weight_decay,
                     args.steps, args.warmup, args.clip, args.seed, args.augment, args.scenes,
-                    args.distribution_loss, args.single_modal, args.train_only, args.low_noise)
+                    args.distribution_loss, args.single_modal, args.train_only, args.low_noise, args.new_lr)
     ckpt_path = out / CHECKPOINT
     if not args.resume and ckpt_path.exists():
         raise CheckpointError(f"{ckpt_path} exists: pass --resume to continue it, or choose another --out")
@@ -391,16 +413,21 @@ def run(args: argparse.Namespace) -> int:
 
     torch.manual_seed(args.seed)
     model = channels_last_2d(build_model(preset).to(device))
-    optimizer = torch.optim.AdamW(trainable(model, args.train_only), lr=args.lr, weight_decay=args.weight_decay)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, recipe.schedule)
-    step, minutes_before, history, precisions, untrained = 0, 0.0, [], [], True
+    step, minutes_before, history, precisions, added = 0, 0.0, [], [], []
+    untrained = not args.init
     if args.init:
-        history, untrained = init_from(model, args.init, preset)
+        history, added = init_from(model, args.init, preset)
+        untrained = bool(added)
     if args.resume:
         state = load_checkpoint(ckpt_path, recipe)
         if not preset_from_json(state["preset"], str(ckpt_path)).same_network(preset):
             raise CheckpointError(f"cannot resume: {ckpt_path} was trained with a different {preset.name} preset")
         model.load_state_dict(state["model"])
+        added = json.loads(state.get("added", "[]"))
+    optimizer = torch.optim.AdamW(parameter_groups(model, args.train_only, added, args.lr, args.new_lr),
+                                  lr=args.lr, weight_decay=args.weight_decay)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, recipe.schedule)
+    if args.resume:
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         step, minutes_before = int(state["step"]), float(state["minutes"])
@@ -441,7 +468,8 @@ def run(args: argparse.Namespace) -> int:
             return
         minutes = minutes_before + (time.monotonic() - started) / 60.0
         saved = {"recipe": vars(recipe), "preset": preset.to_json(), "step": step, "minutes": minutes,
-                 "history": json.dumps(history), "precisions": json.dumps(precisions), "model": model.state_dict(),
+                 "history": json.dumps(history), "precisions": json.dumps(precisions), "added": json.dumps(added),
+                 "model": model.state_dict(),
                  "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict()}
         if ema is not None:
             saved["ema"] = ema.state_dict()
@@ -501,7 +529,7 @@ def run(args: argparse.Namespace) -> int:
                                    recipe.distribution_weight)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(optimizer.param_groups[0]["params"], args.clip)
+            torch.nn.utils.clip_grad_norm_([p for group in optimizer.param_groups for p in group["params"]], args.clip)
             optimizer.step()
             scheduler.step()
             if ema is not None:

@@ -215,6 +215,31 @@ def test_a_stacked_hourglass_grows_from_trained_weights(tmp_path, capsys):
     assert all(torch.equal(before[k], after[k]) for k in before if not k.startswith("stages.0."))
 
 
+def test_added_modules_learn_at_their_own_rate_and_resume_exactly(tmp_path, capsys):
+    """--new-lr puts the modules --init adds (here the stacked hourglass and its head) in an
+    optimiser group of their own at that rate; a resumed run rebuilds the groups exactly;
+    without additions --new-lr is refused in one line."""
+    assert _train(tmp_path / "a", "--stop-after", "1") == 0
+    first = str(tmp_path / "a" / "model.safetensors")
+    grow = ["--preset", "light_cas_stacked", "--init", first, "--train-only", "stages.0", "--lr", "1e-5"]
+    assert _train(tmp_path / "fast", *grow, "--new-lr", "1e-2", "--stop-after", "4") == 0
+    assert _train(tmp_path / "slow", *grow, "--stop-after", "4") == 0
+    assert _train(tmp_path / "half", *grow, "--new-lr", "1e-2", "--stop-after", "2") == 0
+    capsys.readouterr()
+    assert _train(tmp_path / "half", *grow[:2], "--train-only", "stages.0", "--lr", "1e-5", "--new-lr", "1e-2",
+                  "--stop-after", "2", "--resume") == 0
+    states = {run: torch.load(tmp_path / run / "checkpoint.pt", weights_only=True) for run in ("fast", "slow", "half")}
+    grown = "stages.0.regularization.hourglasses.1.up1.1.weight"
+    assert states["fast"]["model"][grown].abs().mean() > 10 * states["slow"]["model"][grown].abs().mean() > 0
+    rates = [g["lr"] for g in states["fast"]["optimizer"]["param_groups"]]
+    assert len(rates) == 2 and rates[1] / rates[0] == pytest.approx(1000)
+    assert all(torch.equal(states["fast"]["model"][k], states["half"]["model"][k]) for k in states["fast"]["model"])
+    capsys.readouterr()
+    assert _train(tmp_path / "none", "--new-lr", "1e-2", "--stop-after", "1") == 2
+    err = capsys.readouterr().err
+    assert "--new-lr sets the rate of the modules --init adds" in err and err.count("\n") == 1
+
+
 def test_the_third_stage_and_its_features_train_alone(tmp_path, capsys):
     """--train-only stages.2,features.levels.2 (qualified names) moves the third stage and
     its feature level, nothing else; an unknown entry is named."""
