@@ -25,9 +25,18 @@ class TuningScore:
     bad2: float
 
 
-def tuning_pairs(count: int) -> list[StereoSample]:
+def tuning_pairs(count: int, max_disparity: float = SYNTHETIC_MAX_DISPARITY) -> list[StereoSample]:
     """The first ``count`` tuning pairs, SYNTHETIC_HEIGHT x SYNTHETIC_WIDTH."""
-    return heldout_set(count, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, SYNTHETIC_MAX_DISPARITY, base=TUNING_SEED_BASE)
+    return heldout_set(count, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, max_disparity, base=TUNING_SEED_BASE)
+
+
+def score(estimator: StereoEstimator, pairs: list[StereoSample]) -> tuple[float, float]:
+    """EPE (px) and bad-2 (%) of ``estimator`` over all pairs' valid pixels (dense)."""
+    tally = MetricAccumulator()
+    for i, pair in enumerate(pairs):
+        tally.add(f"pair {i}", estimator.predict(pair.left, pair.right).disparity, pair.disparity)
+    summary = tally.summary()
+    return float(summary["epe"]), float(summary["bad2"])
 
 
 def candidate_weights(paths: list[Path]) -> list[Path]:
@@ -50,12 +59,6 @@ def candidate_weights(paths: list[Path]) -> list[Path]:
 
 def score_weights(weights: list[Path], pairs: list[StereoSample]) -> list[TuningScore]:
     """Each file's scores on ``pairs``, best first (lowest bad-2, then lowest EPE)."""
-    scores = []
-    for path in progress(weights, desc="weights", unit="file"):
-        estimator = StereoEstimator.from_pretrained(weights=path)
-        tally = MetricAccumulator()
-        for i, pair in enumerate(pairs):
-            tally.add(f"pair {i}", estimator.predict(pair.left, pair.right).disparity, pair.disparity)
-        summary = tally.summary()
-        scores.append(TuningScore(path, float(summary["epe"]), float(summary["bad2"])))
+    scores = [TuningScore(path, *score(StereoEstimator.from_pretrained(weights=path), pairs))
+              for path in progress(weights, desc="weights", unit="file")]
     return sorted(scores, key=lambda s: (s.bad2, s.epe))

@@ -37,7 +37,6 @@ from .stop_signals import stop_requests
 from .weights import load_into, read_weights, save_weights
 
 CHECKPOINT = "checkpoint.pt"
-VAL_SIZE = (256, 512)
 CSV_FIELDS = ["step", "samples", "minutes", "lr", "loss", "epe", "bad2", "val_epe", "val_bad2"]
 STOP_BUDGET, STOP_SIGNAL = 1, 2  # why a run ends before --steps (a signal outranks the --minutes budget)
 
@@ -360,26 +359,20 @@ def write_curves(log_path: Path, path: Path) -> None:
 
 
 def validate(model: CascadeStereo, pairs: list, device: torch.device) -> tuple[float, float]:
-    """EPE and bad-2 (%) over the pairs' valid pixels."""
+    """EPE and bad-2 (%) over the pairs' valid pixels, the model in eval mode meanwhile."""
     from .estimator import StereoEstimator
+    from .selection import score
     modes = {module: module.training for module in model.modules()}
     model.eval()
-    est = StereoEstimator(model, device, trained=True)
-    err_sum, bad, count = 0.0, 0, 0
-    for p in pairs:
-        pred = est.predict(p.left, p.right).disparity
-        mask = np.isfinite(p.disparity) & (p.disparity > 0)
-        err = np.abs(np.nan_to_num(pred) - p.disparity)[mask]
-        err_sum += float(err.sum())
-        bad += int((err > 2).sum())
-        count += int(mask.sum())
+    result = score(StereoEstimator(model, device, trained=True), pairs)
     for module, mode in modes.items():
         module.train(mode)
-    return err_sum / max(count, 1), 100.0 * bad / max(count, 1)
+    return result
 
 
 def run(args: argparse.Namespace) -> int:
-    from .data import SCENE_SETS, TUNING_SEED_BASE, ProceduralStereoDataset, heldout_set
+    from .data import SCENE_SETS, ProceduralStereoDataset
+    from .selection import tuning_pairs
     from .estimator import bf16_warning, resolve_device
 
     world = int(os.environ.get("WORLD_SIZE", "1"))
@@ -453,8 +446,7 @@ def run(args: argparse.Namespace) -> int:
                         num_workers=workers, worker_init_fn=_single_threaded_worker,
                         multiprocessing_context="spawn" if workers else None,
                         prefetch_factor=4 if workers else None)
-    val_pairs = (heldout_set(args.val_pairs, *VAL_SIZE, preset.max_disparity, base=TUNING_SEED_BASE)
-                 if rank == 0 else [])
+    val_pairs = tuning_pairs(args.val_pairs, preset.max_disparity) if rank == 0 else []
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "log.csv"
     new_log = not log_path.exists()

@@ -80,8 +80,9 @@ def main(argv: list[str] | None = None) -> int:
         candidates = candidate_weights(args.candidates)
         preset_name = one_preset(candidates)
         target = args.into or shipped_weights(preset_name)
-        if target.is_file() and read_weights(target)[1].name != preset_name:
-            raise ValueError(f"{target} holds preset {read_weights(target)[1].name!r}, the candidates {preset_name!r}")
+        held = read_weights(target)[1].name if target.is_file() else preset_name
+        if held != preset_name:
+            raise ValueError(f"{target} holds preset {held!r}, the candidates {preset_name!r}")
         best, current = choose(candidates, target, args.tuning)
         if current is not None and best.bad2 >= current.bad2:
             print(f"nothing shipped: the best candidate, {best.weights} ({best.bad2:.2f} %), "

@@ -291,9 +291,11 @@ def test_weight_average_is_validated_shipped_and_resumed(tmp_path):
 def test_snapshots_keep_each_checkpoint_and_validation_scores_the_tuning_pairs(tmp_path):
     """--keep-snapshots writes every checkpoint's shipped weights; the curves PNG follows the
     log; the logged validation is that of the tuning pairs (never the held-out test pairs)."""
-    from casstereo_core.data import TUNING_SEED_BASE, heldout_set
+    from casstereo_core.data import heldout_set
     from casstereo_core.estimator import StereoEstimator
-    from casstereo_core.train import VAL_SIZE, validate
+    from casstereo_core.evaluate import SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH
+    from casstereo_core.selection import tuning_pairs
+    from casstereo_core.train import validate
     assert _train(tmp_path, "--stop-after", "2", "--checkpoint-minutes", "0", "--keep-snapshots") == 0
     snapshots = sorted(p.name for p in (tmp_path / "snapshots").iterdir())
     assert snapshots == ["step_000001.safetensors", "step_000002.safetensors"]
@@ -304,8 +306,8 @@ def test_snapshots_keep_each_checkpoint_and_validation_scores_the_tuning_pairs(t
     from casstereo_core.imageio import read_image
     assert read_image(tmp_path / "curves.png").shape == (360, 3 * 520, 3)
     model = StereoEstimator.from_pretrained(weights=tmp_path / "model.safetensors").model
-    for base, logged in ((TUNING_SEED_BASE, True), (None, False)):
-        pairs = heldout_set(1, *VAL_SIZE, model.preset.max_disparity, **({"base": base} if base else {}))
+    held_out = heldout_set(1, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, model.preset.max_disparity)
+    for pairs, logged in ((tuning_pairs(1, model.preset.max_disparity), True), (held_out, False)):
         epe, _ = validate(model, pairs, torch.device("cpu"))
         row = (tmp_path / "log.csv").read_text().splitlines()[-1].split(",")
         assert (abs(float(row[-2]) - epe) < 0.002) == logged
