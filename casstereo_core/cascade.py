@@ -249,10 +249,10 @@ class CascadeStereo(nn.Module):
         if isinstance(max_disparity, torch.Tensor):
             return max_disparity
         value = float(max_disparity or trained)
-        if value > trained:
+        if value > trained * (1.0 + 1e-9):  # a range scaled to fill the network's may round above it
             raise ValueError(f"max_disparity {value:g} exceeds the preset's range {trained:g}; "
                              f"run at a lower scale instead")
-        return value
+        return min(value, trained)
 
     def forward(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float | torch.Tensor | None = None,
                 timer: Timer = untimed, all_heads: bool = False,

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from .backends import BACKENDS
+from .scaling import input_scale
 from .presets import PresetError
 
 
@@ -99,7 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
     infer.add_argument("right")
     infer.add_argument("-o", "--output", required=True, help="OUT.pfm or OUT.png (KITTI uint16, x256)")
     infer.add_argument("--max-disparity", type=float, default=None)
-    infer.add_argument("--scale", type=float, default=1.0, help="run the network at this resolution factor")
+    infer.add_argument("--scale", type=input_scale, default=1.0,
+                       help="run the network at this resolution factor; auto: the factor at which "
+                            "--max-disparity fills the network's range (at most 1.5)")
     infer.add_argument("--propagation", action="store_true", help="census propagation at depth edges")
     _add_model_arguments(infer)
     infer.set_defaults(func=cmd_infer)

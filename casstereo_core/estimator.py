@@ -15,6 +15,7 @@ from .backends import PRECISIONS, make_backend
 from .cascade import CascadeStereo, build_model
 from .presets import Preset, load_preset, presets
 from .propagation import propagate
+from .scaling import range_fill_scale
 from .timing import SectionTimer
 from .weights import DEFAULT_PRESET, WeightsError, load_into, read_weights, runnable_preset, shipped_weights
 
@@ -180,16 +181,19 @@ class StereoEstimator:
                    backend=backend, compile=compile)
 
     def predict(self, left: np.ndarray, right: np.ndarray, max_disparity: float | None = None,
-                scale: float = 1.0, propagation: bool = False) -> StereoOutput:
+                scale: float | str = 1.0, propagation: bool = False) -> StereoOutput:
         """Disparity of a rectified pair (see StereoOutput). ``scale`` < 1 runs the network at
-        a lower resolution; ``max_disparity`` (input pixels) overrides the preset's range;
+        a lower resolution, > 1 at a higher one; "auto" picks ``range_fill_scale`` of
+        ``max_disparity`` (input pixels), which otherwise only overrides the preset's range;
         ``propagation`` applies the census propagation at depth edges (``propagation.py``)
         to the final disparity, at the input's resolution."""
         start = time.perf_counter()
-        if not 0.0 < scale <= 2.0:
-            raise ValueError(f"scale must be in (0, 2], got {scale}")
         if max_disparity is not None and not max_disparity > 0:
             raise ValueError(f"max_disparity must be positive, got {max_disparity}")
+        if scale == "auto":
+            scale = range_fill_scale(max_disparity, float(self.preset.max_disparity))
+        if isinstance(scale, str) or not 0.0 < scale <= 2.0:
+            raise ValueError(f"scale must be 'auto' or in (0, 2], got {scale!r}")
         check_pair(left, right, 1)
         h, w = left.shape[:2]
         net_h, net_w = round(h * scale), round(w * scale)
@@ -230,7 +234,7 @@ class Configured:
     """An estimator whose ``predict`` uses fixed options (the network's ``scale``, census
     ``propagation``): one method in ``casstereo bench`` and ``casstereo eval``."""
 
-    def __init__(self, estimator: StereoEstimator, scale: float, propagation: bool) -> None:
+    def __init__(self, estimator: StereoEstimator, scale: float | str, propagation: bool) -> None:
         self.estimator, self.scale, self.propagation = estimator, scale, propagation
         self.trained = estimator.trained
 

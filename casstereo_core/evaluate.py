@@ -28,6 +28,7 @@ import numpy as np
 
 from .imageio import colorize_disparity, colorize_error, write_bytes_atomic, write_png
 from .metrics import MetricAccumulator, fill_holes_background
+from .scaling import input_scale
 from .progress import progress
 from .realdata import PairRecord, SkippedPair, count_pairs, iter_pairs
 from .sgbm import SGBM
@@ -370,6 +371,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-sgbm", action="store_true", help="skip the SGBM baseline")
     parser.add_argument("--scale", type=float, default=1.0,
                         help="resize every pair by this factor before evaluating")
+    parser.add_argument("--network-scale", type=input_scale, default=1.0, metavar="SCALE",
+                        help="run the network at this factor of each pair's size (outputs stay at its "
+                             "size); auto: the factor at which the pair's max disparity (Middlebury's "
+                             "ndisp, the synthetic set's range) fills the network's, at most 1.5")
     parser.add_argument("--device", default="cpu", help="torch device for the network")
     parser.add_argument("--propagation", action="store_true",
                         help="score the network with the census propagation at depth edges")
@@ -390,7 +395,9 @@ def _build_methods(args: argparse.Namespace) -> dict[str, Any]:
     if args.weights is not None and not Path(args.weights).is_file():
         raise FileNotFoundError(f"weights file not found: {args.weights}")
     estimator = StereoEstimator.from_pretrained(weights=args.weights, preset=args.preset, device=args.device)
-    methods: dict[str, Any] = {NETWORK_NAME: Configured(estimator, 1.0, True) if args.propagation else estimator}
+    configured = args.propagation or args.network_scale != 1.0
+    methods: dict[str, Any] = {
+        NETWORK_NAME: Configured(estimator, args.network_scale, args.propagation) if configured else estimator}
     if not args.no_sgbm:
         methods[SGBM_NAME] = SGBM()
     return methods

@@ -257,7 +257,7 @@ class StereoNode(Node):
         estimator, params = pipeline.estimator, pipeline.params
         info = {"device": str(estimator.device), "preset": estimator.preset.name,
                 "weights": str(estimator.source), "precision": estimator.precision,
-                "backend": estimator.backend.name, "scale": f"{params.scale:g}",
+                "backend": estimator.backend.name, "scale": f"{pipeline.scale:g}",
                 "propagation": str(params.propagation).lower(),
                 "max disparity (px)": f"{pipeline.max_disparity:g}",
                 "torch threads": str(params.torch_threads or torch.get_num_threads())}

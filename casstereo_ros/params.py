@@ -22,6 +22,7 @@ from .conversions import DEPTH_ENCODINGS
 NODE_NAME = "stereo_node"
 # Keys of a parameter file that are not ours: rclpy's QoS overrides and clock source.
 FOREIGN_KEYS = ("qos_overrides", "use_sim_time")
+MIN_SCALE = 0.1  # the smallest non-zero scale (0: the one at which max_disparity fills the range)
 
 
 class ParamError(ValueError):
@@ -48,7 +49,8 @@ class StereoParams:
     max_disparity: float = _param(0.0, "disparity search range in input pixels; 0: the preset's",
                                   bounds=(0.0, 1024.0))
     scale: float = _param(1.0, "run the network at this fraction of the input size; outputs stay "
-                               "at the input size", bounds=(0.1, 2.0))
+                               "at the input size; 0: the scale at which max_disparity fills the "
+                               "network's range (at most 1.5; 1 when max_disparity is 0)", bounds=(0.0, 2.0))
     propagation: bool = _param(False, "census propagation at depth edges: pixels near an edge take a "
                                       "neighbour's disparity where it matches the images clearly better")
     confidence_threshold: float = _param(0.0, "pixels with a lower confidence are invalid (NaN) in "
@@ -78,6 +80,8 @@ class StereoParams:
             if spec.type == "float" and isinstance(value, int) and not isinstance(value, bool):
                 object.__setattr__(self, spec.name, float(value))
             _check(spec, getattr(self, spec.name))
+        if 0.0 < self.scale < MIN_SCALE:
+            raise ParamError(f"scale: {self.scale!r} is below {MIN_SCALE} (0 picks the scale from max_disparity)")
         bundled = casstereo_core.presets()
         if not self.weights and self.preset not in bundled:
             raise ParamError(f"preset: {self.preset!r} is not a bundled preset ({', '.join(bundled)}); "

@@ -23,6 +23,7 @@ from std_msgs.msg import Header
 from stereo_msgs.msg import DisparityImage
 
 from casstereo_core import StereoEstimator
+from casstereo_core.scaling import range_fill_scale
 from casstereo_core.imageio import colorize_disparity
 
 from .conversions import (DecodedImage, InputError, StereoGeometry, array_to_image, decode_image,
@@ -114,13 +115,20 @@ class StereoPipeline:
         self.estimator = estimator
         if params.max_disparity > self.network_range:
             raise ValueError(f"max_disparity: {params.max_disparity:g} px exceeds the network's range, "
-                             f"{estimator.preset.max_disparity:g} / scale {params.scale:g} = "
+                             f"{estimator.preset.max_disparity:g} / scale {self.scale:g} = "
                              f"{self.network_range:g} px; lower scale to search further")
+
+    @property
+    def scale(self) -> float:
+        """The network's input scale: the parameter, or when it is 0 the one at which
+        max_disparity fills the network's range (``range_fill_scale``; 1 when that is 0 too)."""
+        return self.params.scale or range_fill_scale(self.params.max_disparity or None,
+                                                     float(self.estimator.preset.max_disparity))
 
     @property
     def network_range(self) -> float:
         """The largest disparity the network covers, in input pixels (preset range / scale)."""
-        return float(self.estimator.preset.max_disparity) / self.params.scale
+        return float(self.estimator.preset.max_disparity) / self.scale
 
     @property
     def max_disparity(self) -> float:
@@ -131,7 +139,7 @@ class StereoPipeline:
     def delta_d(self) -> float:
         """The finest stage's hypothesis interval in input pixels (the network regresses
         continuous values between its planes)."""
-        return self.estimator.preset.stages[-1].interval / self.params.scale
+        return self.estimator.preset.stages[-1].interval / self.scale
 
     def output_topics(self) -> dict[str, type]:
         """Topics this configuration can publish (depth and points2 need a non-zero baseline)."""
@@ -155,7 +163,7 @@ class StereoPipeline:
         decoded = time.perf_counter()
         try:
             out = self.estimator.predict(left.pixels, right.pixels, max_disparity=self.params.max_disparity or None,
-                                         scale=self.params.scale, propagation=self.params.propagation)
+                                         scale=self.scale, propagation=self.params.propagation)
         except ValueError as exc:
             raise InputError("invalid_input", str(exc)) from None
         inferred = time.perf_counter()
@@ -184,9 +192,9 @@ class StereoPipeline:
             raise InputError("camera_info_mismatch", f"images are {left.size[0]}x{left.size[1]} but "
                                                      f"camera_info says {geometry.width}x{geometry.height}")
         smallest = self.estimator.min_size
-        net = [round(side * self.params.scale) for side in left.size]
+        net = [round(side * self.scale) for side in left.size]
         if min(net) < smallest:
-            raise InputError("too_small", f"images {left.size[0]}x{left.size[1]} at scale {self.params.scale:g} "
+            raise InputError("too_small", f"images {left.size[0]}x{left.size[1]} at scale {self.scale:g} "
                                           f"are {net[0]}x{net[1]}, below the network's minimum {smallest}x{smallest}")
 
     def _outputs(self, disparity: np.ndarray, confidence: np.ndarray, left: DecodedImage,

@@ -6,6 +6,7 @@ import torch
 import casstereo_core
 from casstereo_core import StereoEstimator
 from casstereo_core.estimator import crop_to, pad_to_multiple
+from casstereo_core.scaling import range_fill_scale
 from casstereo_core.weights import WeightsError, save_weights, shipped_weights
 
 
@@ -87,6 +88,20 @@ def test_scale_and_max_disparity(raw):
     assert np.nanmax(limited.disparity) <= 40.0 + 1e-3
 
 
+def test_auto_scale_fills_the_networks_range(raw):
+    """scale="auto" runs the network at range_fill_scale of max_disparity: up to 1.5x for a
+    scene of small disparities, below 1 for one beyond the network's range."""
+    assert [range_fill_scale(d, 192.0) for d in (None, 64.0, 160.0, 192.0, 384.0)] == [1.0, 1.5, 1.2, 1.0, 0.5]
+    left, right = _pair(96, 160)
+    auto = raw.predict(left, right, max_disparity=160.0, scale="auto")
+    fixed = raw.predict(left, right, max_disparity=160.0, scale=1.2)
+    assert np.array_equal(auto.disparity, fixed.disparity, equal_nan=True)
+    wide = raw.predict(left, right, max_disparity=250.0, scale="auto")
+    assert wide.disparity.shape == (96, 160) and np.nanmax(wide.disparity) <= 250.0 + 1e-3
+    with pytest.raises(ValueError, match="exceeds the preset's range"):
+        raw.predict(left, right, max_disparity=250.0)
+
+
 def test_pad_crop_round_trip():
     images = torch.rand(2, 3, 37, 45)
     padded = pad_to_multiple(images, 16)
@@ -113,8 +128,10 @@ def test_bad_input_is_named(raw, make, message):
 
 def test_bad_arguments(raw):
     left, right = _pair()
-    with pytest.raises(ValueError, match="scale must be in"):
+    with pytest.raises(ValueError, match=r"scale must be 'auto' or in \(0, 2\], got 0"):
         raw.predict(left, right, scale=0)
+    with pytest.raises(ValueError, match="got 'half'"):
+        raw.predict(left, right, scale="half")
     with pytest.raises(ValueError, match="at scale 0.3 is 30x21"):
         raw.predict(left, right, scale=0.3)
     with pytest.raises(ValueError, match="max_disparity 300 exceeds the preset's range 192"):

@@ -34,6 +34,16 @@ def test_infer_pfm_and_png(files):
         assert read_image(root / (out.stem + ".color.png")).shape == (64, 96, 3)
 
 
+def test_infer_auto_scale_fills_the_range(files):
+    root, est = files
+    left, right = read_image(root / "l.png"), read_image(root / "r.png")
+    expected = est.predict(left, right, max_disparity=64.0, scale=1.5).disparity
+    out = root / "auto.pfm"
+    assert main(["infer", str(root / "l.png"), str(root / "r.png"), "-o", str(out), "--scale", "auto",
+                 "--max-disparity", "64", "--weights", str(root / "w.safetensors")]) == 0
+    assert np.nanmax(np.abs(read_pfm(out) - expected)) <= 1e-5
+
+
 def test_info_prints_provenance(files, capsys):
     root, _ = files
     assert main(["info", str(root / "w.safetensors")]) == 0

@@ -248,6 +248,23 @@ def test_propagation_option_scores_the_network_with_it(tmp_path: Path, middlebur
     assert not parse("--data", "a").propagation
 
 
+def test_auto_network_scale_fills_the_networks_range_with_each_pairs(weights: Path) -> None:
+    """--network-scale auto runs the network at range_fill_scale of each pair's bound
+    (Middlebury's ndisp): 1.5 for a pair of ndisp 40, 1 for the 192 px synthetic pairs."""
+    from casstereo_core.evaluate import NETWORK_NAME, _build_methods
+    network = _build_methods(parse("--weights", str(weights), "--network-scale", "auto", "--no-sgbm",
+                                   "--data", "a"))[NETWORK_NAME]
+    assert network.scale == "auto" and not network.propagation
+    near = textured_pair("near", 64, 128, 12, 41, max_disparity=40.0)
+    far = next(synthetic_pairs(1, 64, 128, 192.0))
+    report = evaluate_pairs({"casstereo": network}, [near, far], None, show_progress=False)
+    for (name, metrics), pair, scale in zip(report.per_pair["casstereo"], (near, far), (1.5, 1.0)):
+        out = network.estimator.predict(pair.left, pair.right, max_disparity=pair.max_disparity, scale=scale)
+        expected = stereo_metrics(out.disparity, pair.disparity)
+        assert {k: metrics[k] for k in expected} == pytest.approx(expected), name
+    assert parse("--data", "a").network_scale == 1.0 and parse("--network-scale", "0.5").network_scale == 0.5
+
+
 def test_run_scores_each_source_in_its_own_table(tmp_path: Path, middlebury: Path,
                                                 kitti: Path, weights: Path,
                                                 capsys: pytest.CaptureFixture) -> None:

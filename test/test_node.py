@@ -331,6 +331,11 @@ def test_parameter_changes_at_runtime(node, rig, weights):
     depth = image_to_array(rig.output_for("depth", stamp_ns(frame[2])))
     assert np.isnan(depth[np.isnan(disparity)]).all()
     assert all(r.successful for r in rig.set_parameters({"scale": 1.0, "confidence_threshold": 0.0}))
+    assert all(r.successful for r in rig.set_parameters({"scale": 0.0, "max_disparity": 64.0}))
+    rig.wait_status(lambda s: s.values["scale"] == "1.5", 3.0, "the scale at which max_disparity fills the range")
+    _, filled = send(rig, good(sample))
+    assert filled.delta_d == pytest.approx(0.5 / 1.5) and image_to_array(filled.image).shape == SMALL
+    assert all(r.successful for r in rig.set_parameters({"scale": 1.0, "max_disparity": 0.0}))
     assert rig.set_parameters({"propagation": True})[0].successful
     rig.wait_status(lambda s: s.values["propagation"] == "true", 3.0, "census propagation on")
     _, propagated = send(rig, good(sample))

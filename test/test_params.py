@@ -20,7 +20,8 @@ def test_config_file_lists_every_parameter_at_its_default():
 
 @pytest.mark.parametrize("changes, name", [
     ({"scale": 3.0}, "scale"),
-    ({"scale": 0.0}, "scale"),
+    ({"scale": -0.5}, "scale"),
+    ({"scale": 0.05}, "scale"),
     ({"confidence_threshold": -0.1}, "confidence_threshold"),
     ({"device": "tpu"}, "device"),
     ({"precision": "int8"}, "precision"),
@@ -68,7 +69,7 @@ def test_model_and_sync_changes_are_told_apart():
 def test_descriptors_carry_types_ranges_and_read_only():
     scale = descriptor("scale")
     assert scale.type == ParameterType.PARAMETER_DOUBLE
-    assert (scale.floating_point_range[0].from_value, scale.floating_point_range[0].to_value) == (0.1, 2.0)
+    assert (scale.floating_point_range[0].from_value, scale.floating_point_range[0].to_value) == (0.0, 2.0)
     queue = descriptor("queue_size")
     assert queue.type == ParameterType.PARAMETER_INTEGER and queue.integer_range[0].to_value == 100
     assert descriptor("publish_points").type == ParameterType.PARAMETER_BOOL

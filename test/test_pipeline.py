@@ -133,6 +133,12 @@ def test_scale_keeps_outputs_at_input_resolution(estimator, sample):
     limited = run(estimator, sample, max_disparity=32.0)
     assert limited.outputs["disparity"].max_disparity == pytest.approx(30.0)
     assert np.nanmax(image_to_array(limited.outputs["disparity"].image)) <= 30.0 + 1e-3
+    filled = StereoPipeline(StereoParams(scale=0.0, max_disparity=32.0), estimator)
+    assert filled.scale == 1.5 and filled.network_range == pytest.approx(128.0)
+    assert StereoPipeline(StereoParams(scale=0.0), estimator).scale == 1.0
+    upscaled = run(estimator, sample, scale=0.0, max_disparity=32.0).outputs["disparity"]
+    assert (upscaled.image.height, upscaled.image.width) == (H, W)
+    assert upscaled.delta_d == pytest.approx(0.5 / 1.5) and upscaled.max_disparity == pytest.approx(30.0)
 
 
 def test_zero_baseline_publishes_disparity_but_no_depth(estimator, sample):
