@@ -371,10 +371,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-sgbm", action="store_true", help="skip the SGBM baseline")
     parser.add_argument("--scale", type=float, default=1.0,
                         help="resize every pair by this factor before evaluating")
-    parser.add_argument("--network-scale", type=input_scale, default=1.0, metavar="SCALE",
+    parser.add_argument("--network-scale", type=input_scale, default="auto", metavar="SCALE",
                         help="run the network at this factor of each pair's size (outputs stay at its "
-                             "size); auto: the factor at which the pair's max disparity (Middlebury's "
-                             "ndisp, the synthetic set's range) fills the network's, at most 1.5")
+                             "size); auto (the default): the factor at which the pair's max disparity "
+                             "(Middlebury's ndisp, SGBM's range too; 192 for KITTI and the synthetic "
+                             "set) fills the network's range, at most 1.5")
     parser.add_argument("--device", default="cpu", help="torch device for the network")
     parser.add_argument("--propagation", action="store_true",
                         help="score the network with the census propagation at depth edges")
@@ -395,9 +396,7 @@ def _build_methods(args: argparse.Namespace) -> dict[str, Any]:
     if args.weights is not None and not Path(args.weights).is_file():
         raise FileNotFoundError(f"weights file not found: {args.weights}")
     estimator = StereoEstimator.from_pretrained(weights=args.weights, preset=args.preset, device=args.device)
-    configured = args.propagation or args.network_scale != 1.0
-    methods: dict[str, Any] = {
-        NETWORK_NAME: Configured(estimator, args.network_scale, args.propagation) if configured else estimator}
+    methods: dict[str, Any] = {NETWORK_NAME: Configured(estimator, args.network_scale, args.propagation)}
     if not args.no_sgbm:
         methods[SGBM_NAME] = SGBM()
     return methods

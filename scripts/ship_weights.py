@@ -6,7 +6,8 @@
 Scores every candidate (a weights file, or a run folder's snapshots and model.safetensors) and
 the preset's shipped weights on the tuning pairs, and ships the best candidate only if it beats
 the shipped weights there (lower bad-2). The choice never looks at the held-out set or at real
-pairs: those are scored afterwards, for the chosen weights and tuned SGBM, and only reported
+pairs: those are scored afterwards (as `casstereo eval` does, the network at each pair's input
+scale), for the chosen weights and tuned SGBM, and only reported
 (in the report under --out and in the shipped file's metadata).
 """
 from __future__ import annotations
@@ -17,6 +18,7 @@ import sys
 from pathlib import Path
 
 from casstereo_core import StereoEstimator
+from casstereo_core.estimator import Configured
 from casstereo_core.evaluate import (NETWORK_NAME, SGBM_NAME, default_sources, evaluate_sources,
                                      sources_markdown, sources_summary)
 from casstereo_core.imageio import write_bytes_atomic
@@ -33,7 +35,8 @@ def _rounded(metrics: dict[str, float]) -> dict[str, float]:
 
 def evaluate(weights: Path, synthetic: int, data: list[Path], out: Path) -> dict[str, dict]:
     """Source title -> {method -> metrics} for the held-out synthetic set and each data folder."""
-    methods = {NETWORK_NAME: StereoEstimator.from_pretrained(weights=weights), SGBM_NAME: SGBM()}
+    network = Configured(StereoEstimator.from_pretrained(weights=weights), "auto", False)  # as casstereo eval
+    methods = {NETWORK_NAME: network, SGBM_NAME: SGBM()}
     reports = evaluate_sources(methods, default_sources(synthetic, data), out / "panels")
     write_bytes_atomic(out / "eval.md", sources_markdown(reports).encode())
     print(sources_summary(reports))

@@ -249,11 +249,10 @@ def test_propagation_option_scores_the_network_with_it(tmp_path: Path, middlebur
 
 
 def test_auto_network_scale_fills_the_networks_range_with_each_pairs(weights: Path) -> None:
-    """--network-scale auto runs the network at range_fill_scale of each pair's bound
+    """--network-scale auto (the default) runs the network at range_fill_scale of each pair's bound
     (Middlebury's ndisp): 1.5 for a pair of ndisp 40, 1 for the 192 px synthetic pairs."""
     from casstereo_core.evaluate import NETWORK_NAME, _build_methods
-    network = _build_methods(parse("--weights", str(weights), "--network-scale", "auto", "--no-sgbm",
-                                   "--data", "a"))[NETWORK_NAME]
+    network = _build_methods(parse("--weights", str(weights), "--no-sgbm", "--data", "a"))[NETWORK_NAME]
     assert network.scale == "auto" and not network.propagation
     near = textured_pair("near", 64, 128, 12, 41, max_disparity=40.0)
     far = next(synthetic_pairs(1, 64, 128, 192.0))
@@ -262,7 +261,7 @@ def test_auto_network_scale_fills_the_networks_range_with_each_pairs(weights: Pa
         out = network.estimator.predict(pair.left, pair.right, max_disparity=pair.max_disparity, scale=scale)
         expected = stereo_metrics(out.disparity, pair.disparity)
         assert {k: metrics[k] for k in expected} == pytest.approx(expected), name
-    assert parse("--data", "a").network_scale == 1.0 and parse("--network-scale", "0.5").network_scale == 0.5
+    assert parse("--network-scale", "0.5").network_scale == 0.5
 
 
 def test_run_scores_each_source_in_its_own_table(tmp_path: Path, middlebury: Path,
