@@ -180,6 +180,18 @@ class Preset:
         same = dataclasses.replace(self.cascade(), stages=tuple(stages)).over_all_planes() == saved.cascade()
         return fresh if same else None
 
+    def ranges_over(self, saved: Preset) -> bool:
+        """Whether this preset is ``saved`` with another disparity range only: its max_disparity
+        and first stage's planes differ, at the same interval and planes per volume plane, so the
+        same weights run it (a 3D regularisation slides along any number of planes)."""
+        mine, theirs = self.stages[0], saved.stages[0]
+        if (mine.aggregation != "3d" or mine.interval != theirs.interval
+                or mine.upsample_planes != theirs.upsample_planes):
+            return False
+        first = dataclasses.replace(mine, planes=theirs.planes, volume_planes=theirs.volume_planes)
+        moved = dataclasses.replace(self, max_disparity=saved.max_disparity, stages=(first, *self.stages[1:]))
+        return moved.cascade() == saved.cascade()
+
 
 _STAGE_TYPES: dict[str, type] = {f.name: f.type for f in dataclasses.fields(StageSpec)}
 _STAGE_REQUIRED = [f.name for f in dataclasses.fields(StageSpec) if f.default is dataclasses.MISSING]

@@ -297,11 +297,15 @@ def init_from(model: CascadeStereo, path: Path, preset: Preset) -> tuple[list[di
     fresh: list[str] = []
     if not saved.same_network(preset):
         fresh = preset.additions_over(saved) or []
-        if not fresh:
+        if fresh:
+            parts = ", ".join("the " + prefix.rstrip(".") for prefix in fresh)
+            verb = "starts" if len(fresh) == 1 else "start"
+            print(f"--init {path}: preset {saved.name!r} has the run's cascade; {parts} {verb} untrained")
+        elif preset.ranges_over(saved):
+            print(f"--init {path}: preset {saved.name!r} is the run's network with a range of "
+                  f"{saved.max_disparity:g} px, not {preset.max_disparity:g}: the same weights")
+        else:
             raise CheckpointError(f"--init {path} holds preset {saved.name!r} that differs from the run's {preset.name!r}")
-        parts = ", ".join("the " + prefix.rstrip(".") for prefix in fresh)
-        verb = "starts" if len(fresh) == 1 else "start"
-        print(f"--init {path}: preset {saved.name!r} has the run's cascade; {parts} {verb} untrained")
     load_into(model, tensors, str(path), tuple(fresh))
     for k, (stage, theirs) in enumerate(zip(model.stages, saved.stages)):
         if isinstance(stage.regularization, CostRegularization) and theirs.hourglasses < stage.spec.hourglasses:
@@ -446,7 +450,7 @@ def run(args: argparse.Namespace) -> int:
                         num_workers=workers, worker_init_fn=_single_threaded_worker,
                         multiprocessing_context="spawn" if workers else None,
                         prefetch_factor=4 if workers else None)
-    val_pairs = tuning_pairs(args.val_pairs, preset.max_disparity) if rank == 0 else []
+    val_pairs = tuning_pairs(args.val_pairs) if rank == 0 else []
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "log.csv"
     new_log = not log_path.exists()

@@ -215,6 +215,26 @@ def test_a_stacked_hourglass_grows_from_trained_weights(tmp_path, capsys):
     assert all(torch.equal(before[k], after[k]) for k in before if not k.startswith("stages.0."))
 
 
+def test_a_longer_range_starts_from_the_same_weights(tmp_path, capsys):
+    """light_cas weights start light_cas_288 (72 first-stage planes, 288 px) as they are; on a
+    scene within 192 px both search the same planes, so the disparities agree; other presets
+    still refuse them."""
+    from casstereo_core import StereoEstimator
+    from casstereo_core.data import heldout_set
+    assert _train(tmp_path / "a", "--stop-after", "1") == 0
+    first = tmp_path / "a" / "model.safetensors"
+    assert _train(tmp_path / "b", "--preset", "light_cas_288", "--init", str(first), "--stop-after", "0") == 0
+    assert "is the run's network with a range of 192 px, not 288: the same weights" in capsys.readouterr().out
+    a, b = load_file(str(first)), load_file(str(tmp_path / "b" / "model.safetensors"))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    pair = heldout_set(1, 64, 128, max_disparity=48)[0]
+    light, longer = (StereoEstimator.from_pretrained(weights=w) for w in (first, tmp_path / "b" / "model.safetensors"))
+    assert longer.preset.max_disparity == 288
+    x, y = (e.predict(pair.left, pair.right, max_disparity=48).disparity for e in (light, longer))
+    assert np.nanmax(np.abs(x - y)) < 0.05
+    assert _train(tmp_path / "c", "--preset", "gwcnet_cas", "--init", str(first), "--stop-after", "0") == 2
+
+
 def test_added_modules_learn_at_their_own_rate_and_resume_exactly(tmp_path, capsys):
     """--new-lr puts the modules --init adds (here the stacked hourglass and its head) in an
     optimiser group of their own at that rate; a resumed run rebuilds the groups exactly;
@@ -307,7 +327,7 @@ def test_snapshots_keep_each_checkpoint_and_validation_scores_the_tuning_pairs(t
     assert read_image(tmp_path / "curves.png").shape == (360, 3 * 520, 3)
     model = StereoEstimator.from_pretrained(weights=tmp_path / "model.safetensors").model
     held_out = heldout_set(1, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, model.preset.max_disparity)
-    for pairs, logged in ((tuning_pairs(1, model.preset.max_disparity), True), (held_out, False)):
+    for pairs, logged in ((tuning_pairs(1), True), (held_out, False)):
         epe, _ = validate(model, pairs, torch.device("cpu"))
         row = (tmp_path / "log.csv").read_text().splitlines()[-1].split(",")
         assert (abs(float(row[-2]) - epe) < 0.002) == logged
