@@ -113,7 +113,7 @@ class StereoPipeline:
         """Raises ValueError when max_disparity exceeds what the network covers at this scale."""
         self.params = params
         self.estimator = estimator
-        if params.max_disparity > self.network_range:
+        if params.max_disparity > self.network_range * (1.0 + 1e-9):  # scale 0 may round the range below it
             raise ValueError(f"max_disparity: {params.max_disparity:g} px exceeds the network's range, "
                              f"{estimator.preset.max_disparity:g} / scale {self.scale:g} = "
                              f"{self.network_range:g} px; lower scale to search further")

@@ -96,6 +96,7 @@ def test_auto_scale_fills_the_networks_range(raw):
     auto = raw.predict(left, right, max_disparity=160.0, scale="auto")
     fixed = raw.predict(left, right, max_disparity=160.0, scale=1.2)
     assert np.array_equal(auto.disparity, fixed.disparity, equal_nan=True)
+    raw.predict(left, right, max_disparity=132.3, scale="auto")  # 132.3 * (192 / 132.3) rounds above 192
     wide = raw.predict(left, right, max_disparity=250.0, scale="auto")
     assert wide.disparity.shape == (96, 160) and np.nanmax(wide.disparity) <= 250.0 + 1e-3
     with pytest.raises(ValueError, match="exceeds the preset's range"):

@@ -136,6 +136,7 @@ def test_scale_keeps_outputs_at_input_resolution(estimator, sample):
     filled = StereoPipeline(StereoParams(scale=0.0, max_disparity=32.0), estimator)
     assert filled.scale == 1.5 and filled.network_range == pytest.approx(128.0)
     assert StereoPipeline(StereoParams(scale=0.0), estimator).scale == 1.0
+    assert StereoPipeline(StereoParams(scale=0.0, max_disparity=183.4), estimator).network_range < 183.4  # rounding
     upscaled = run(estimator, sample, scale=0.0, max_disparity=32.0).outputs["disparity"]
     assert (upscaled.image.height, upscaled.image.width) == (H, W)
     assert upscaled.delta_d == pytest.approx(0.5 / 1.5) and upscaled.max_disparity == pytest.approx(30.0)
