@@ -7,8 +7,8 @@ import sys
 from pathlib import Path
 
 from .backends import BACKENDS
-from .scaling import input_scale
 from .presets import PresetError
+from .scaling import input_scale
 
 
 class CliError(Exception):

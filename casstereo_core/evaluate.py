@@ -28,9 +28,9 @@ import numpy as np
 
 from .imageio import colorize_disparity, colorize_error, write_bytes_atomic, write_png
 from .metrics import MetricAccumulator, fill_holes_background
-from .scaling import input_scale
 from .progress import progress
 from .realdata import PairRecord, SkippedPair, count_pairs, iter_pairs
+from .scaling import input_scale
 from .sgbm import SGBM
 from .stop_signals import signals_deferred
 

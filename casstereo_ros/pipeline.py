@@ -23,8 +23,8 @@ from std_msgs.msg import Header
 from stereo_msgs.msg import DisparityImage
 
 from casstereo_core import StereoEstimator
-from casstereo_core.scaling import range_fill_scale
 from casstereo_core.imageio import colorize_disparity
+from casstereo_core.scaling import range_fill_scale
 
 from .conversions import (DecodedImage, InputError, StereoGeometry, array_to_image, decode_image,
                           depth_from_disparity, depth_image, disparity_message, point_cloud,
