@@ -30,7 +30,7 @@ from .imageio import colorize_disparity, colorize_error, write_bytes_atomic, wri
 from .metrics import MetricAccumulator, fill_holes_background
 from .progress import progress
 from .realdata import PairRecord, SkippedPair, count_pairs, iter_pairs
-from .scaling import input_scale
+from .scaling import MAX_FILL_SCALE, input_scale
 from .sgbm import SGBM
 from .stop_signals import signals_deferred
 
@@ -225,10 +225,20 @@ def evaluate_sources(methods: dict[str, Any], sources: list[PairSource],
             for source in sources}
 
 
-def sources_markdown(reports: dict[str, EvalReport]) -> str:
-    """All sources' reports under one "# Evaluation" heading, a section each."""
-    return "\n".join(["# Evaluation", ""] + [report.to_markdown(title, level=2)
-                                             for title, report in reports.items()])
+def sources_markdown(reports: dict[str, EvalReport], settings: str = "") -> str:
+    """All sources' reports under one "# Evaluation" heading (and the ``settings`` line, if
+    any), a section each."""
+    head = ["# Evaluation", ""] + ([settings, ""] if settings else [])
+    return "\n".join(head + [report.to_markdown(title, level=2) for title, report in reports.items()])
+
+
+def network_settings(network: Any) -> str:
+    """One line naming a ``Configured`` network's weights, input scale and census propagation."""
+    scale = ("auto (the factor at which each pair's range fills the network's, at most "
+             f"{MAX_FILL_SCALE:g})" if network.scale == "auto" else f"{network.scale:g}")
+    estimator = network.estimator
+    return (f"{NETWORK_NAME}: {estimator.source} (preset {estimator.preset.name}), input scale {scale}, "
+            f"census propagation {'on' if network.propagation else 'off'}.")
 
 
 def sources_summary(reports: dict[str, EvalReport]) -> str:
@@ -423,7 +433,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     reports = evaluate_sources(methods, sources, panel_dir, scale=args.scale)
     with signals_deferred():  # a Ctrl-C here waits, so both files or neither are new
-        write_bytes_atomic(Path(args.out) / "eval.md", sources_markdown(reports).encode())
+        write_bytes_atomic(Path(args.out) / "eval.md",
+                           sources_markdown(reports, network_settings(methods[NETWORK_NAME])).encode())
         write_bytes_atomic(Path(args.out) / "eval.json", sources_json(reports).encode())
     print(sources_summary(reports))
     if not any(report.pairs for report in reports.values()):

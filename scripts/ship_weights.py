@@ -20,7 +20,7 @@ from pathlib import Path
 from casstereo_core import StereoEstimator
 from casstereo_core.estimator import Configured
 from casstereo_core.evaluate import (NETWORK_NAME, SGBM_NAME, default_sources, evaluate_sources,
-                                     sources_markdown, sources_summary)
+                                     network_settings, sources_markdown, sources_summary)
 from casstereo_core.imageio import write_bytes_atomic
 from casstereo_core.selection import TuningScore, candidate_weights, score_weights, tuning_pairs
 from casstereo_core.sgbm import SGBM
@@ -38,7 +38,7 @@ def evaluate(weights: Path, synthetic: int, data: list[Path], out: Path) -> dict
     network = Configured(StereoEstimator.from_pretrained(weights=weights), "auto", False)  # as casstereo eval
     methods = {NETWORK_NAME: network, SGBM_NAME: SGBM()}
     reports = evaluate_sources(methods, default_sources(synthetic, data), out / "panels")
-    write_bytes_atomic(out / "eval.md", sources_markdown(reports).encode())
+    write_bytes_atomic(out / "eval.md", sources_markdown(reports, network_settings(network)).encode())
     print(sources_summary(reports))
     return {title: {m: _rounded(report.overall[m]) for m in report.methods}
             for title, report in reports.items()}
