@@ -1,8 +1,9 @@
 name: light_cas_288
 description: >-
   light_cas with a 288 px range (72 first-stage planes, the same weights), to run at 1.5x input
-  scale on scenes of light_cas's 192 px: trained from light_cas's weights on crops whose
-  disparities reach 288 px (an experiment; no weights ship for it).
+  scale on scenes of light_cas's 192 px (scale auto): trained from light_cas's weights on crops
+  whose disparities reach 288 px; shipped weights, more accurate than light_cas at about 2.5x
+  its time.
 backbone: light
 max_disparity: 288
 stages:
