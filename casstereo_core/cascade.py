@@ -1,7 +1,6 @@
 """The N-stage cascade cost-volume network, composed from the parts in this package."""
 from __future__ import annotations
 
-import math
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 
@@ -147,19 +146,19 @@ class CostVolume(nn.Module):
         return volume
 
     def forward(self, left: ViewFeatures, right: ViewFeatures,
-                hypotheses: torch.Tensor | int | None) -> tuple[torch.Tensor, torch.Tensor]:
+                hypotheses: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         """The stage's hypotheses B x D x h x w in full-resolution pixels (D =
-        ``spec.hypothesis_count``; a number D, or None for the spec's planes: the uniform planes
-        0, I, ..., (D-1)I of a first stage) and its cost volume B x (G + 2Cc) x Dv x h x w from
-        the views' features. The right view's features are not needed after this."""
+        ``spec.hypothesis_count``; None: the uniform planes 0, I, ..., (D-1)I of a first stage)
+        and its cost volume B x (G + 2Cc) x Dv x h x w from the views' features. The right
+        view's features are not needed after this."""
         spec = self.spec
         uniform = None
-        if hypotheses is None or isinstance(hypotheses, int):
-            count = spec.planes if hypotheses is None else hypotheses
-            hypotheses = uniform_hypotheses(count, spec.interval, left[0])
-            uniform = [p / spec.stride for p in uniform_volume_planes(count, spec.interval, spec.upsample_planes)]
+        if hypotheses is None:
+            hypotheses = uniform_hypotheses(spec.planes, spec.interval, left[0])
+            uniform = [p / spec.stride for p in uniform_volume_planes(spec.planes, spec.interval,
+                                                                      spec.upsample_planes)]
         b, d, h, w = hypotheses.shape
-        if (d != spec.hypothesis_count and uniform is None) or left[0].shape[-2:] != (h, w):
+        if d != spec.hypothesis_count or left[0].shape[-2:] != (h, w):
             raise ValueError(f"stage expects {spec.hypothesis_count} hypotheses at the features' size "
                              f"{tuple(left[0].shape[-2:])}, got {tuple(hypotheses.shape)}")
         planes = volume_hypotheses(hypotheses, spec.upsample_planes) / spec.stride
@@ -284,7 +283,7 @@ class CascadeStereo(nn.Module):
                 lf, right_views = views[k][0], [views[k][1]]
                 views[k] = None
                 if k == 0:
-                    hypotheses = self.first_stage_planes(max_disparity)
+                    hypotheses = None
                 else:
                     previous = outputs[-1].full.detach()
                     if guide is not None and guide[0] == k + 1:
@@ -303,19 +302,6 @@ class CascadeStereo(nn.Module):
         conf = confidence(last.probability, last.hypotheses, last.disparity, radius)
         conf = F.interpolate(conf, size=left.shape[-2:], mode="bilinear", align_corners=False)
         return CascadeOutput(outputs, last.full, conf.clamp(0.0, 1.0))
-
-    def first_stage_planes(self, max_disparity: float | torch.Tensor) -> int:
-        """Planes the first stage searches: at inference with a number, those up to
-        ``max_disparity`` (rounded up to whole volume planes that the hourglasses can halve
-        twice), since the planes beyond get no probability anyway and a 3D regularisation runs
-        on any number of planes; in training, for a graph input (an exported graph's shapes are
-        fixed) and for a 2D aggregation (its planes are channels), all of the preset's."""
-        spec = self.stages[0].spec
-        if self.training or isinstance(max_disparity, torch.Tensor) or spec.aggregation != "3d":
-            return spec.planes
-        step = spec.upsample_planes * (4 if spec.hourglasses else 1)
-        within = math.floor(max_disparity / spec.interval) + 1
-        return min(spec.planes, math.ceil(within / step) * step)
 
     def view_features(self, left: torch.Tensor,
                       right: torch.Tensor) -> list[tuple[ViewFeatures, ViewFeatures] | None]:

@@ -42,23 +42,6 @@ def test_default_preset_at_kitti_size():
     assert out.disparity.shape == (375, 1242) and len(out.stages) == 3
 
 
-@pytest.mark.parametrize("name, max_disparity, planes", [("light_cas", 96.0, 32), ("light_cas", 128.0, 40),
-                                                         ("light_cas", None, 48), ("gwcnet", 40.0, 48)])
-def test_first_stage_searches_only_the_planes_within_the_range(name, max_disparity, planes):
-    """At inference with a number the 3D first stage builds and regularises the planes up to
-    max_disparity only (whole volume planes its hourglasses can halve twice); in training,
-    and for an exported graph's tensor, all of the preset's."""
-    model = build_model(load_preset(name)).eval()
-    left, right = (torch.rand(1, 3, 64, 128) for _ in range(2))
-    with torch.inference_mode():
-        out = model(left, right, max_disparity)
-    assert out.stages[0].hypotheses.shape[1] == planes
-    assert float(out.stages[0].hypotheses.max()) >= (max_disparity or 0.0)
-    full = load_preset(name).stages[0].planes
-    assert model.first_stage_planes(torch.tensor(96.0)) == full
-    assert model.train().first_stage_planes(96.0) == full
-
-
 @pytest.mark.parametrize("name", ["gwcnet_cas", "light_cas"])
 def test_inference_runs_each_views_pyramid_alone_as_the_batch_would(name):
     """In eval mode the views' features come from one pass each (so the right view's can be
