@@ -190,7 +190,7 @@ class Preset:
             return False
         first = dataclasses.replace(mine, planes=theirs.planes, volume_planes=theirs.volume_planes)
         moved = dataclasses.replace(self, max_disparity=saved.max_disparity, stages=(first, *self.stages[1:]))
-        return moved.cascade() == saved.cascade()
+        return moved.cascade() == saved.cascade() and self.refinement == saved.refinement
 
 
 _STAGE_TYPES: dict[str, type] = {f.name: f.type for f in dataclasses.fields(StageSpec)}

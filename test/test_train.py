@@ -233,6 +233,9 @@ def test_a_longer_range_starts_from_the_same_weights(tmp_path, capsys):
     x, y = (e.predict(pair.left, pair.right, max_disparity=48).disparity for e in (light, longer))
     assert np.nanmax(np.abs(x - y)) < 0.05
     assert _train(tmp_path / "c", "--preset", "gwcnet_cas", "--init", str(first), "--stop-after", "0") == 2
+    from casstereo_core.presets import load_preset
+    light, longer, refined = (load_preset(n) for n in ("light_cas", "light_cas_288", "light_cas_refine"))
+    assert longer.ranges_over(light) and light.ranges_over(longer) and not light.ranges_over(refined)
 
 
 def test_added_modules_learn_at_their_own_rate_and_resume_exactly(tmp_path, capsys):
