@@ -225,11 +225,11 @@ def evaluate_sources(methods: dict[str, Any], sources: list[PairSource],
             for source in sources}
 
 
-def sources_markdown(reports: dict[str, EvalReport], settings: str = "") -> str:
-    """All sources' reports under one "# Evaluation" heading (and the ``settings`` line, if
-    any), a section each."""
-    head = ["# Evaluation", ""] + ([settings, ""] if settings else [])
-    return "\n".join(head + [report.to_markdown(title, level=2) for title, report in reports.items()])
+def sources_markdown(reports: dict[str, EvalReport], settings: str) -> str:
+    """All sources' reports under one "# Evaluation" heading and the ``settings`` line
+    (``network_settings``), a section each."""
+    return "\n".join(["# Evaluation", "", settings, ""]
+                     + [report.to_markdown(title, level=2) for title, report in reports.items()])
 
 
 def network_settings(network: Any) -> str:

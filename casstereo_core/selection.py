@@ -30,14 +30,13 @@ def tuning_pairs(count: int, max_disparity: float = SYNTHETIC_MAX_DISPARITY) -> 
     return heldout_set(count, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, max_disparity, base=TUNING_SEED_BASE)
 
 
-def score(estimator: StereoEstimator, pairs: list[StereoSample],
-          max_disparity: float = SYNTHETIC_MAX_DISPARITY) -> tuple[float, float]:
-    """EPE (px) and bad-2 (%) of ``estimator`` over all pairs' valid pixels (dense), with the
-    pairs' range as ``max_disparity`` and the input scale at which it fills the network's (as
-    ``casstereo eval`` runs it: 1 for a network of that range)."""
+def score(estimator: StereoEstimator, pairs: list[StereoSample]) -> tuple[float, float]:
+    """EPE (px) and bad-2 (%) of ``estimator`` over all tuning pairs' valid pixels (dense), with
+    their range (SYNTHETIC_MAX_DISPARITY) as ``max_disparity`` and the input scale at which it
+    fills the network's (as ``casstereo eval`` runs it: 1 for a network of that range)."""
     tally = MetricAccumulator()
     for i, pair in enumerate(pairs):
-        out = estimator.predict(pair.left, pair.right, max_disparity=max_disparity, scale="auto")
+        out = estimator.predict(pair.left, pair.right, max_disparity=SYNTHETIC_MAX_DISPARITY, scale="auto")
         tally.add(f"pair {i}", out.disparity, pair.disparity)
     summary = tally.summary()
     return float(summary["epe"]), float(summary["bad2"])
