@@ -66,7 +66,6 @@ class Recipe:
     train_only: str = ""
     low_noise: float = 0.0
     new_lr: float | None = None
-    input_scale: float = 1.0
 
     def schedule(self, step: int) -> float:
         """LR factor: linear warm-up, then cosine decay to 5 % at total_steps."""
@@ -103,11 +102,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stop-after", type=int, default=None, help="stop after this many steps in this run")
     parser.add_argument("--batch", type=int, default=4, help="per process")
     parser.add_argument("--crop", default="256x512", help="HxW of the training pairs")
-    parser.add_argument("--input-scale", type=float, default=1.0,
-                        help="train as the network runs at this input scale (1 to 2): each pair rendered "
-                             "at crop/scale with the preset's range/scale, then upsampled to the crop as "
-                             "predict resizes its input (1.5: what scale auto gives 192 px scenes on a "
-                             "288 px preset)")
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--new-lr", type=float, default=None,
                         help="learning rate of the modules --init adds to its weights (a refinement, volume "
@@ -268,11 +262,10 @@ def _single_threaded_worker(worker_id: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def data_text(scenes: str, low_noise: float, input_scale: float) -> str:
+def data_text(scenes: str, low_noise: float) -> str:
     """The training data, as the weights' provenance records it."""
     text = f"casstereo_core.data procedural scenes ({scenes})"
-    text += f", {low_noise:.0%} of the pairs at low sensor noise" if low_noise else ""
-    return text + (f", rendered at 1/{input_scale:g} of the crop and upsampled" if input_scale != 1.0 else "")
+    return text + (f", {low_noise:.0%} of the pairs at low sensor noise" if low_noise else "")
 
 
 def load_checkpoint(path: Path, recipe: Recipe) -> dict:
@@ -404,14 +397,11 @@ def run(args: argparse.Namespace) -> int:
     height, width = _crop(args.crop)
     if not 0.0 <= args.low_noise <= 1.0:
         raise ValueError(f"--low-noise {args.low_noise}: a share of the training pairs, between 0 and 1")
-    if not 1.0 <= args.input_scale <= 2.0:
-        raise ValueError(f"--input-scale {args.input_scale}: the network's input scale, between 1 and 2")
     preset: Preset = load_preset(args.preset)
     out = Path(args.out or f"runs/{preset.name}")
     recipe = Recipe(preset.name, args.batch * world, height, width, args.lr, args.weight_decay,
                     args.steps, args.warmup, args.clip, args.seed, args.augment, args.scenes,
-                    args.distribution_loss, args.single_modal, args.train_only, args.low_noise, args.new_lr,
-                    args.input_scale)
+                    args.distribution_loss, args.single_modal, args.train_only, args.low_noise, args.new_lr)
     ckpt_path = out / CHECKPOINT
     if not args.resume and ckpt_path.exists():
         raise CheckpointError(f"{ckpt_path} exists: pass --resume to continue it, or choose another --out")
@@ -453,7 +443,7 @@ def run(args: argparse.Namespace) -> int:
 
     dataset = ProceduralStereoDataset(args.steps * recipe.batch, height, width, preset.max_disparity,
                                       base_seed=args.seed, config=SCENE_SETS[args.scenes], augment=args.augment,
-                                      low_noise=args.low_noise, input_scale=args.input_scale)
+                                      low_noise=args.low_noise)
     remaining = max(0, args.steps - step)
     loader = DataLoader(dataset, batch_size=args.batch,
                         sampler=SeedRange(step * recipe.batch, remaining, args.batch, rank, world),
@@ -489,7 +479,7 @@ def run(args: argparse.Namespace) -> int:
                "epe": f"{avg['epe']:.3f}", "bad2": f"{avg['bad2']:.2f}", "val_epe": "", "val_bad2": ""}
         provenance = {"recipe": {**vars(recipe), "optimizer": "AdamW", "schedule": "warm-up + cosine",
                                  "loss": loss_text(preset, recipe),
-                                 "data": data_text(args.scenes, args.low_noise, args.input_scale)},
+                                 "data": data_text(args.scenes, args.low_noise)},
                       "steps": step, "samples": step * recipe.batch, "train_minutes": round(minutes, 1),
                       "hardware": hardware(device), "precision": precision_text(precisions),
                       "weight_average": f"EMA, decay {ema.decay}" if ema else "none"}

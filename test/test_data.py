@@ -266,21 +266,6 @@ def test_dataset_items() -> None:
         ds[3]
 
 
-def test_dataset_at_an_input_scale_is_the_smaller_scene_upsampled() -> None:
-    ds = ProceduralStereoDataset(2, 72, 144, max_disparity=36.0, base_seed=40, input_scale=1.5)
-    item = ds[1]
-    assert item["left"].shape == (3, 72, 144) and item["disparity"].shape == (72, 144)
-    reference = render_pair(41, 48, 96, 24.0)
-    rows, cols = (2 * np.arange(72) + 1) // 3, (2 * np.arange(144) + 1) // 3  # sources, pixel centres
-    np.testing.assert_allclose(item["disparity"].numpy(), 1.5 * reference.disparity[rows][:, cols], rtol=1e-6)
-    upsampled = torch.nn.functional.interpolate(
-        torch.from_numpy(reference.left).permute(2, 0, 1)[None].float() / 255.0, size=(72, 144),
-        mode="bilinear", align_corners=False)[0]
-    torch.testing.assert_close(item["left"], upsampled.clamp(0, 1))
-    with pytest.raises(ValueError, match="input_scale must be between 1 and 2"):
-        ProceduralStereoDataset(2, 72, 144, input_scale=0.5)
-
-
 @pytest.mark.parametrize("kwargs,field", [
     ({"p_room": 1.5}, "p_room"),
     ({"object_count": (5, 2)}, "object_count"),

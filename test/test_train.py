@@ -85,17 +85,6 @@ def test_low_noise_is_part_of_the_recipe_and_checked(tmp_path, capsys):
     assert "--low-noise 1.5: a share of the training pairs, between 0 and 1" in err and err.count("\n") == 1
 
 
-def test_input_scale_is_part_of_the_recipe_and_checked(tmp_path, capsys):
-    from casstereo_core.weights import read_weights
-    assert _train(tmp_path, "--stop-after", "1", "--input-scale", "1.5") == 0
-    assert "rendered at 1/1.5 of the crop and upsampled" in read_weights(tmp_path / "model.safetensors")[2]["recipe"]
-    assert _train(tmp_path, "--stop-after", "1", "--resume") == 2
-    assert "has input_scale=1.5, this run asks for 1.0" in capsys.readouterr().err
-    assert _train(tmp_path / "bad", "--input-scale", "0.5") == 2
-    err = capsys.readouterr().err
-    assert "--input-scale 0.5: the network's input scale, between 1 and 2" in err and err.count("\n") == 1
-
-
 def test_missing_checkpoint_on_resume(tmp_path, capsys):
     assert _train(tmp_path / "none", "--resume") == 2
     assert "none/checkpoint.pt does not exist" in capsys.readouterr().err
