@@ -41,6 +41,7 @@ SGBM_DISPARITIES = 128
 VARIANT_BACKENDS = {**{name: name for name in BACKENDS}, "compile": "torch",
                     "openvino-bf16": "openvino"}  # variant -> backend
 VARIANTS = tuple(VARIANT_BACKENDS)
+POST_PROCESSING = ("propagation", "plane_fit")  # the +options of a method
 ACCURACY_SIZE = (256, 512)
 MIN_RISE_MB = 16.0  # a smaller memory rise (SGBM's) makes no meaningful denominator
 SGBM_BAR_SIZE = (640, 480)  # where the default preset is compared with SGBM
@@ -62,16 +63,17 @@ def sample_pair(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
 
 def make_runner(method: str, device: str, precision: str) -> Any:
     """SGBM, or the preset's estimator (shipped weights when there are any, else random ones)
-    with the method's backend variant, scale and census propagation
-    (``preset[:variant][@scale][+propagation]``). ValueError names a bad method."""
+    with the method's backend variant, scale, census propagation and plane fitting
+    (``preset[:variant][@scale][+propagation][+plane_fit]``). ValueError names a bad method."""
     if method == "sgbm":
         from .sgbm import SGBM
         return SGBM(num_disparities=SGBM_DISPARITIES)
     from .estimator import Configured, StereoEstimator
     from .weights import shipped_weights
-    configured, _, extra = method.partition("+")
-    if extra not in ("", "propagation"):
-        raise ValueError(f"unknown option +{extra} in {method!r}; the only one is +propagation")
+    configured, *extras = method.split("+")
+    for extra in extras:
+        if extra not in POST_PROCESSING:
+            raise ValueError(f"unknown option +{extra} in {method!r}; use +{' or +'.join(POST_PROCESSING)}")
     name, _, scale_text = configured.partition("@")
     try:
         scale = float(scale_text or 1.0)
@@ -88,9 +90,9 @@ def make_runner(method: str, device: str, precision: str) -> Any:
         estimator = StereoEstimator.from_pretrained(preset=preset, **options)
     else:
         estimator = StereoEstimator.from_preset(preset, **options)
-    if scale == 1.0 and not extra:
+    if scale == 1.0 and not extras:
         return estimator
-    return Configured(estimator, scale, bool(extra))
+    return Configured(estimator, scale, "propagation" in extras, "plane_fit" in extras)
 
 
 def measure(method: str, width: int, height: int, device: str, precision: str, warmup: int,
@@ -153,7 +155,7 @@ def beside_sgbm(method: str, size: tuple[int, int], methods: list[str]) -> bool:
 
 
 def method_preset(method: str) -> str:
-    """The preset of a benchmark method (``preset[:variant][@scale][+propagation]``)."""
+    """The preset of a benchmark method (``preset[:variant][@scale][+propagation][+plane_fit]``)."""
     return re.split(r"[:@+]", method, maxsplit=1)[0]
 
 
@@ -240,9 +242,10 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sizes", default=DEFAULT_SIZES, help="comma-separated WxH")
     parser.add_argument("--methods", default=DEFAULT_METHODS,
-                        help="comma-separated: sgbm and/or PRESET[:VARIANT][@SCALE][+propagation], VARIANT "
-                             "one of " + ", ".join(VARIANTS) + ", SCALE the network's input scale, "
-                             "+propagation with the census propagation at depth edges")
+                        help="comma-separated: sgbm and/or PRESET[:VARIANT][@SCALE][+propagation][+plane_fit], "
+                             "VARIANT one of " + ", ".join(VARIANTS) + ", SCALE the network's input scale, "
+                             "+propagation with the census propagation at depth edges, +plane_fit with the "
+                             "plane fitting in textureless segments")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--precision", default="fp32", choices=["fp32", "fp16", "bf16"])
     parser.add_argument("--threads", type=int, default=0, help="torch and OpenCV threads (0: their defaults)")

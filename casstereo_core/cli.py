@@ -43,7 +43,7 @@ def cmd_infer(args: argparse.Namespace) -> int:
     left, right = read_image(args.left), read_image(args.right)
     estimator = load_estimator(args)
     result = estimator.predict(left, right, max_disparity=args.max_disparity, scale=args.scale,
-                               propagation=args.propagation)
+                               propagation=args.propagation, plane_fit=args.plane_fit)
     if out.suffix.lower() == ".pfm":
         write_pfm(out, result.disparity)
     else:
@@ -104,6 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="run the network at this resolution factor; auto: the factor at which "
                             "--max-disparity fills the network's range (at most 1.5)")
     infer.add_argument("--propagation", action="store_true", help="census propagation at depth edges")
+    infer.add_argument("--plane-fit", action="store_true", help="plane fitting in textureless segments")
     _add_model_arguments(infer)
     infer.set_defaults(func=cmd_infer)
 

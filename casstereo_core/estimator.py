@@ -14,6 +14,7 @@ from .allocator import keep_freed_memory
 from .backends import PRECISIONS, make_backend
 from .cascade import CascadeStereo, build_model
 from .presets import Preset, load_preset, presets
+from .plane_fit import fit_planes
 from .propagation import propagate
 from .scaling import range_fill_scale
 from .timing import SectionTimer
@@ -29,7 +30,7 @@ class StereoOutput:
 
     disparity, confidence: H x W float32 (disparity NaN where invalid, confidence in [0, 1]);
     stages: H x W float32 per stage, coarse to fine (the network's own, before any census
-    propagation); timings_ms: per section and "total".
+    propagation or plane fitting); timings_ms: per section and "total".
     """
 
     disparity: np.ndarray
@@ -181,12 +182,13 @@ class StereoEstimator:
                    backend=backend, compile=compile)
 
     def predict(self, left: np.ndarray, right: np.ndarray, max_disparity: float | None = None,
-                scale: float | str = 1.0, propagation: bool = False) -> StereoOutput:
+                scale: float | str = 1.0, propagation: bool = False, plane_fit: bool = False) -> StereoOutput:
         """Disparity of a rectified pair (see StereoOutput). ``scale`` < 1 runs the network at
         a lower resolution, > 1 at a higher one; "auto" picks ``range_fill_scale`` of
         ``max_disparity`` (input pixels), which otherwise only overrides the preset's range;
-        ``propagation`` applies the census propagation at depth edges (``propagation.py``)
-        to the final disparity, at the input's resolution."""
+        ``propagation`` applies the census propagation at depth edges (``propagation.py``),
+        then ``plane_fit`` the plane fitting in textureless segments (``plane_fit.py``), to the
+        final disparity, at the input's resolution."""
         start = time.perf_counter()
         if max_disparity is not None and not max_disparity > 0:
             raise ValueError(f"max_disparity must be positive, got {max_disparity}")
@@ -224,6 +226,9 @@ class StereoEstimator:
                 finite = np.isfinite(disparity)
                 propagated = propagate(np.where(finite, disparity, 0.0), left, right)[0]
                 disparity = np.where(finite, propagated, np.nan).astype(np.float32)
+        if plane_fit:
+            with timer("plane_fit"):
+                disparity = fit_planes(disparity, left)[0]
         timings = dict(timer.ms)
         timings["total"] = 1000.0 * (time.perf_counter() - start)
         return StereoOutput(disparity=disparity, confidence=np.clip(np.nan_to_num(maps[0]), 0.0, 1.0),
@@ -232,11 +237,13 @@ class StereoEstimator:
 
 class Configured:
     """An estimator whose ``predict`` uses fixed options (the network's ``scale``, census
-    ``propagation``): one method in ``casstereo bench`` and ``casstereo eval``."""
+    ``propagation``, ``plane_fit``): one method in ``casstereo bench`` and ``casstereo eval``."""
 
-    def __init__(self, estimator: StereoEstimator, scale: float | str, propagation: bool) -> None:
-        self.estimator, self.scale, self.propagation = estimator, scale, propagation
+    def __init__(self, estimator: StereoEstimator, scale: float | str, propagation: bool,
+                 plane_fit: bool = False) -> None:
+        self.estimator, self.scale, self.propagation, self.plane_fit = estimator, scale, propagation, plane_fit
         self.trained = estimator.trained
 
     def predict(self, left: np.ndarray, right: np.ndarray, max_disparity: float | None = None) -> StereoOutput:
-        return self.estimator.predict(left, right, max_disparity, scale=self.scale, propagation=self.propagation)
+        return self.estimator.predict(left, right, max_disparity, scale=self.scale, propagation=self.propagation,
+                                      plane_fit=self.plane_fit)

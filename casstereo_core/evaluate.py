@@ -233,12 +233,14 @@ def sources_markdown(reports: dict[str, EvalReport], settings: str) -> str:
 
 
 def network_settings(network: Any) -> str:
-    """One line naming a ``Configured`` network's weights, input scale and census propagation."""
+    """One line naming a ``Configured`` network's weights, input scale, census propagation and
+    plane fitting."""
     scale = ("auto (the factor at which each pair's range fills the network's, at most "
              f"{MAX_FILL_SCALE:g})" if network.scale == "auto" else f"{network.scale:g}")
     estimator = network.estimator
     return (f"{NETWORK_NAME}: {estimator.source} (preset {estimator.preset.name}), input scale {scale}, "
-            f"census propagation {'on' if network.propagation else 'off'}.")
+            f"census propagation {'on' if network.propagation else 'off'}, "
+            f"plane fitting {'on' if network.plane_fit else 'off'}.")
 
 
 def sources_summary(reports: dict[str, EvalReport]) -> str:
@@ -389,6 +391,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="cpu", help="torch device for the network")
     parser.add_argument("--propagation", action="store_true",
                         help="score the network with the census propagation at depth edges")
+    parser.add_argument("--plane-fit", action="store_true",
+                        help="score the network with the plane fitting in textureless segments")
 
 
 def _prefixed(prefix: str, items: Iterable[PairRecord | SkippedPair]
@@ -406,7 +410,8 @@ def _build_methods(args: argparse.Namespace) -> dict[str, Any]:
     if args.weights is not None and not Path(args.weights).is_file():
         raise FileNotFoundError(f"weights file not found: {args.weights}")
     estimator = StereoEstimator.from_pretrained(weights=args.weights, preset=args.preset, device=args.device)
-    methods: dict[str, Any] = {NETWORK_NAME: Configured(estimator, args.network_scale, args.propagation)}
+    methods: dict[str, Any] = {NETWORK_NAME: Configured(estimator, args.network_scale, args.propagation,
+                                                          args.plane_fit)}
     if not args.no_sgbm:
         methods[SGBM_NAME] = SGBM()
     return methods

@@ -259,6 +259,7 @@ class StereoNode(Node):
                 "weights": str(estimator.source), "precision": estimator.precision,
                 "backend": estimator.backend.name, "scale": f"{pipeline.scale:g}",
                 "propagation": str(params.propagation).lower(),
+                "plane fit": str(params.plane_fit).lower(),
                 "max disparity (px)": f"{pipeline.max_disparity:g}",
                 "torch threads": str(params.torch_threads or torch.get_num_threads())}
         report = self._diag.report(time.monotonic(), self.get_clock().now().to_msg(), info,

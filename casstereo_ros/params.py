@@ -53,6 +53,8 @@ class StereoParams:
                                "network's range (at most 1.5; 1 when max_disparity is 0)", bounds=(0.0, 2.0))
     propagation: bool = _param(False, "census propagation at depth edges: pixels near an edge take a "
                                       "neighbour's disparity where it matches the images clearly better")
+    plane_fit: bool = _param(False, "plane fitting in textureless segments: each flat region of the left "
+                                    "image whose disparities mostly lie on a plane takes that plane")
     confidence_threshold: float = _param(0.0, "pixels with a lower confidence are invalid (NaN) in "
                                               "disparity, depth and points", bounds=(0.0, 1.0))
     publish_depth: bool = _param(True, "publish depth (needs a non-zero baseline)")

@@ -163,7 +163,8 @@ class StereoPipeline:
         decoded = time.perf_counter()
         try:
             out = self.estimator.predict(left.pixels, right.pixels, max_disparity=self.params.max_disparity or None,
-                                         scale=self.scale, propagation=self.params.propagation)
+                                         scale=self.scale, propagation=self.params.propagation,
+                                         plane_fit=self.params.plane_fit)
         except ValueError as exc:
             raise InputError("invalid_input", str(exc)) from None
         inferred = time.perf_counter()

@@ -95,10 +95,11 @@ def test_timings_cover_every_stage(estimator, sample):
     assert timings["total"] >= timings["inference"] >= timings["stage3"]
 
 
-def test_propagation_parameter_reaches_predict(estimator, sample):
-    plain, propagated = run(estimator, sample), run(estimator, sample, propagation=True)
-    assert "propagation" in propagated.timings_ms and "propagation" not in plain.timings_ms
-    assert propagated.timings_ms["inference"] >= propagated.timings_ms["propagation"]
+@pytest.mark.parametrize("name", ["propagation", "plane_fit"])
+def test_post_processing_parameters_reach_predict(estimator, sample, name):
+    plain, processed = run(estimator, sample), run(estimator, sample, **{name: True})
+    assert name in processed.timings_ms and name not in plain.timings_ms
+    assert processed.timings_ms["inference"] >= processed.timings_ms[name]
 
 
 def test_switches_threshold_and_16bit_depth(estimator, sample):

@@ -1,0 +1,107 @@
+"""Plane fitting in textureless segments: one robust plane per flat region of the left image.
+
+Where the left image is flat, matching cannot place a pixel, and the network's disparity there
+comes from context: it wanders, and on the procedural tuning pairs flat pixels carry about a
+third of the bad-2 pixels. Segment-based stereo (Tao, Sawhney and Kumar, ICCV 2001; Klaus,
+Sormann and Karner, ICPR 2006) models the disparity inside a colour segment as a plane, which
+is exact for a planar surface in a rectified pair (d = a x + b y + c). Here a segment is a
+4-connected region where every channel's ``WINDOW`` x ``WINDOW`` standard deviation is below
+``FLAT_STD`` grey levels (so a colour edge, even between equally bright colours, splits two
+regions), of at least ``MIN_PIXELS`` pixels. Its plane is found by RANSAC on the network's own
+disparities (``HYPOTHESES`` planes through three random pixels, each scored by how many of up
+to ``SAMPLE`` pixels lie within ``INLIER_PX`` of it, the best refitted by least squares to its
+inliers). A segment whose plane explains at least ``MIN_INLIERS`` of its pixels takes the
+plane everywhere, clipped to the network's range there; any other (a curved surface, or two
+surfaces in one segment) keeps the network's disparity. The settings were chosen on the
+procedural tuning pairs (``scripts/plane_fit_settings.py``) with the shipped ``light_cas`` and
+``light_cas_288_candidates`` weights, never on a real pair.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+FLAT_STD = 5.0
+WINDOW = 7
+MIN_PIXELS = 200
+INLIER_PX = 1.0
+MIN_INLIERS = 0.3
+HYPOTHESES = 256
+SAMPLE = 2000
+
+
+def grey_levels(image: np.ndarray) -> np.ndarray:
+    """H x W or H x W x C image (uint8, uint16, or float in [0, 1]) -> H x W x C float32 on a
+    0-255 scale."""
+    full = float(np.iinfo(image.dtype).max) if np.issubdtype(image.dtype, np.integer) else 1.0
+    levels = image.astype(np.float32) * np.float32(255.0 / full)
+    return levels[..., None] if levels.ndim == 2 else levels
+
+
+def flat_segments(left: np.ndarray, flat_std: float = FLAT_STD, window: int = WINDOW,
+                  min_pixels: int = MIN_PIXELS) -> list[np.ndarray]:
+    """The flat segments of ``left`` (H x W or H x W x C): for each, the flat indices
+    (into H * W) of its pixels, largest first."""
+    levels = grey_levels(left)
+    variance = None
+    for c in range(levels.shape[2]):
+        channel = np.ascontiguousarray(levels[..., c])
+        mean = cv2.blur(channel, (window, window))
+        spread = cv2.blur(channel * channel, (window, window)) - mean * mean
+        variance = spread if variance is None else cv2.max(variance, spread)
+    flat = (variance < flat_std * flat_std).astype(np.uint8)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(flat, connectivity=4)
+    labels = labels.ravel()
+    order = np.argsort(labels, kind="stable")
+    bounds = np.cumsum(stats[:, cv2.CC_STAT_AREA])
+    segments = [order[bounds[k - 1]:bounds[k]] for k in range(1, count)
+                if stats[k, cv2.CC_STAT_AREA] >= min_pixels]
+    return sorted(segments, key=len, reverse=True)
+
+
+def ransac_plane(points: np.ndarray, values: np.ndarray, rng: np.random.Generator,
+                 inlier_px: float = INLIER_PX) -> tuple[np.ndarray, float]:
+    """The plane that most of ``values`` (N) at ``points`` (N x 3: x, y, 1) lie within
+    ``inlier_px`` of. Returns (a, b, c) with value = a x + b y + c, and its inliers' share."""
+    picks = rng.integers(0, len(values), (HYPOTHESES, 3))
+    triples = points[picks]
+    solvable = np.abs(np.linalg.det(triples)) > 1e-6
+    if not solvable.any():
+        return np.zeros(3), 0.0
+    planes = np.linalg.solve(triples[solvable], values[picks][solvable][..., None])[..., 0]
+    sample = rng.choice(len(values), min(SAMPLE, len(values)), replace=False)
+    residuals = points[sample].astype(np.float32) @ planes.T.astype(np.float32) - values[sample, None].astype(np.float32)
+    support = np.count_nonzero(np.abs(residuals) < inlier_px, axis=0)
+    best = planes[np.argmax(support)]
+    inliers = np.abs(points @ best - values) < inlier_px
+    refit = np.linalg.lstsq(points[inliers], values[inliers], rcond=None)[0]
+    return refit, float((np.abs(points @ refit - values) < inlier_px).mean())
+
+
+def fit_planes(disparity: np.ndarray, left: np.ndarray, flat_std: float = FLAT_STD, window: int = WINDOW,
+               min_inliers: float = MIN_INLIERS) -> tuple[np.ndarray, np.ndarray]:
+    """The disparity with each flat segment of ``left`` replaced by its plane (see the module's
+    docstring; ``scripts/plane_fit_settings.py`` tries other settings). Deterministic.
+
+    disparity: H x W float32 in pixels of ``left`` (NaN where unknown: left so, and not
+    fitted); left: H x W or H x W x C. Returns (disparity H x W float32, fitted H x W bool).
+    """
+    if disparity.shape != left.shape[:2]:
+        raise ValueError(f"fit_planes: disparity {disparity.shape} and image {left.shape} differ in size")
+    h, w = disparity.shape
+    values = np.ascontiguousarray(disparity, dtype=np.float32).ravel()
+    fitted_values = values.copy()
+    fitted = np.zeros(h * w, dtype=bool)
+    for segment in flat_segments(left, flat_std, window):
+        segment = segment[np.isfinite(values[segment])]
+        if len(segment) < MIN_PIXELS:
+            continue
+        rows, columns = np.divmod(segment, w)
+        points = np.stack([columns, rows, np.ones_like(rows)], axis=1).astype(np.float64)
+        own = values[segment].astype(np.float64)
+        plane, share = ransac_plane(points, own, np.random.default_rng(int(segment[0])))
+        if share < min_inliers:
+            continue
+        fitted_values[segment] = np.clip(points @ plane, own.min(), own.max())
+        fitted[segment] = True
+    return fitted_values.reshape(h, w), fitted.reshape(h, w)

@@ -1,0 +1,125 @@
+"""Plane fitting in textureless segments: the segments, the robust plane on constructed
+disparities, what it leaves alone, and its place in predict, eval, bench and the node's parameters."""
+import numpy as np
+import pytest
+
+from casstereo_core import StereoEstimator
+from casstereo_core.plane_fit import MIN_PIXELS, WINDOW, fit_planes, flat_segments, ransac_plane
+
+H, W = 96, 192
+A_ROWS, A_COLS = slice(16, 80), slice(20, 90)  # flat segment A
+B_ROWS, B_COLS = slice(16, 80), slice(90, 170)  # flat segment B, touching A
+MARGIN = WINDOW // 2  # a segment's pixels start this far inside its flat rectangle
+
+
+def _scene() -> np.ndarray:
+    """Left view: random texture with two touching flat rectangles of equal brightness (channel
+    mean 90) and different colour, a little camera noise on both."""
+    rng = np.random.default_rng(0)
+    left = rng.integers(0, 256, (H, W, 3)).astype(np.float32)
+    left[A_ROWS, A_COLS] = (120, 60, 90)
+    left[B_ROWS, B_COLS] = (60, 120, 90)
+    left[A_ROWS, A_COLS] += rng.normal(0, 1.0, left[A_ROWS, A_COLS].shape)
+    left[B_ROWS, B_COLS] += rng.normal(0, 1.0, left[B_ROWS, B_COLS].shape)
+    return np.clip(np.round(left), 0, 255).astype(np.uint8)
+
+
+def _plane(a: float, b: float, c: float) -> np.ndarray:
+    rows, columns = np.mgrid[0:H, 0:W].astype(np.float32)
+    return (a * columns + b * rows + c).astype(np.float32)
+
+
+def _inner(rows: slice, cols: slice) -> np.ndarray:
+    mask = np.zeros((H, W), dtype=bool)
+    mask[rows.start + MARGIN:rows.stop - MARGIN, cols.start + MARGIN:cols.stop - MARGIN] = True
+    return mask
+
+
+def test_flat_segments_split_at_a_colour_edge_of_equal_brightness():
+    segments = flat_segments(_scene())
+    assert len(segments) == 2  # the random texture is nowhere flat
+    a, b = _inner(A_ROWS, A_COLS).ravel().nonzero()[0], _inner(B_ROWS, B_COLS).ravel().nonzero()[0]
+    assert {len(s) for s in segments} == {len(a), len(b)}
+    assert sorted(map(tuple, map(sorted, segments))) == sorted([tuple(a), tuple(b)])
+    grey = np.repeat(_scene().mean(axis=2, keepdims=True), 3, axis=2).astype(np.uint8)
+    assert len(flat_segments(grey)) == 1  # without the colours the two rectangles are one region
+    as16 = (_scene().astype(np.uint16) * 257)
+    assert [len(s) for s in flat_segments(as16)] == [len(s) for s in segments]
+    as_float = _scene().astype(np.float32) / 255.0
+    assert [len(s) for s in flat_segments(as_float)] == [len(s) for s in segments]
+    assert flat_segments(_scene()[:20, :20]) == []  # nothing of MIN_PIXELS
+
+
+def test_ransac_plane_ignores_a_minority_of_outliers():
+    rng = np.random.default_rng(1)
+    x, y = rng.uniform(0, 200, 500), rng.uniform(0, 100, 500)
+    values = 0.1 * x - 0.05 * y + 30.0
+    wrong = rng.random(500) < 0.4
+    values[wrong] += rng.uniform(5, 40, wrong.sum())
+    plane, share = ransac_plane(np.stack([x, y, np.ones(500)], axis=1), values, np.random.default_rng(2))
+    np.testing.assert_allclose(plane, [0.1, -0.05, 30.0], atol=1e-6)
+    assert share == pytest.approx(1.0 - wrong.mean())
+
+
+def test_each_segment_takes_its_own_plane_and_the_rest_is_untouched():
+    left = _scene()
+    truth = _plane(0.0, 0.0, 12.0)
+    truth[A_ROWS, A_COLS] = _plane(0.05, 0.02, 30.0)[A_ROWS, A_COLS]
+    truth[B_ROWS, B_COLS] = _plane(-0.03, 0.04, 50.0)[B_ROWS, B_COLS]
+    rng = np.random.default_rng(3)
+    network = truth + rng.normal(0, 0.2, truth.shape).astype(np.float32)
+    wandering = rng.random(truth.shape) < 0.35  # context-guessed pixels, off by 3-15 px
+    network[wandering] += rng.uniform(3, 15, wandering.sum()).astype(np.float32)
+    network[40, 40] = np.nan
+    out, fitted = fit_planes(network, left)
+    inside = _inner(A_ROWS, A_COLS) | _inner(B_ROWS, B_COLS)
+    inside[40, 40] = False
+    assert np.array_equal(fitted, inside)
+    assert np.abs(out - truth)[inside].max() < 0.2  # every wandering pixel is back on its plane
+    assert np.isnan(out[40, 40])  # unknown stays unknown
+    np.testing.assert_array_equal(out[~fitted], network[~fitted])
+    assert out.dtype == np.float32
+    again, _ = fit_planes(network, left)
+    np.testing.assert_array_equal(again, out)  # deterministic
+
+
+def test_a_segment_no_plane_explains_keeps_its_disparity():
+    left = _scene()
+    network = np.random.default_rng(4).uniform(10, 60, (H, W)).astype(np.float32)  # no plane in it
+    out, fitted = fit_planes(network, left)
+    assert not fitted.any() and np.array_equal(out, network)
+    out, fitted = fit_planes(network, left, min_inliers=0.0)  # any plane accepted: it replaces
+    assert fitted.sum() > 2 * MIN_PIXELS and not np.array_equal(out, network)
+    with pytest.raises(ValueError, match="differ in size"):
+        fit_planes(network[:, :-1], left)
+
+
+def test_predict_applies_it_last_and_times_it():
+    estimator = StereoEstimator.from_preset("light_cas")
+    left = _scene()
+    right = np.roll(left, -8, axis=1)
+    plain = estimator.predict(left, right)
+    both = estimator.predict(left, right, propagation=True, plane_fit=True)
+    assert "plane_fit" in both.timings_ms and "plane_fit" not in plain.timings_ms
+    np.testing.assert_array_equal(both.stages[-1], plain.disparity)  # the network's own output
+    propagated = estimator.predict(left, right, propagation=True).disparity
+    np.testing.assert_array_equal(both.disparity, fit_planes(propagated, left)[0])
+
+
+def test_bench_eval_and_node_parameters_take_it():
+    from casstereo_core.bench import make_runner, method_preset
+    runner = make_runner("light_cas+propagation+plane_fit", "cpu", "fp32")
+    assert runner.propagation and runner.plane_fit and runner.scale == 1.0
+    runner = make_runner("light_cas@1.5+plane_fit", "cpu", "fp32")
+    assert runner.plane_fit and not runner.propagation and runner.scale == 1.5
+    assert method_preset("light_cas:openvino+plane_fit") == "light_cas"
+    with pytest.raises(ValueError, match=r"unknown option \+planes"):
+        make_runner("light_cas+planes", "cpu", "fp32")
+    import argparse
+
+    from casstereo_core.evaluate import add_arguments
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert parser.parse_args(["--plane-fit"]).plane_fit and not parser.parse_args([]).plane_fit
+    from casstereo_ros.params import StereoParams
+    assert StereoParams().plane_fit is False and StereoParams(plane_fit=True).plane_fit
