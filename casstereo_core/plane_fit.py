@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 FLAT_STD = 5.0
-WINDOW = 7
+WINDOW = 5
 MIN_PIXELS = 200
 INLIER_PX = 1.0
 MIN_INLIERS = 0.3

@@ -1,6 +1,7 @@
 """Bad-2 by region (out of view, occluded, near a depth edge, flat, textured), network and SGBM.
 
-    python scripts/error_regions.py [WEIGHTS] [--pairs 40] [--data DIR ...] [--propagation] [--stages]
+    python scripts/error_regions.py [WEIGHTS] [--pairs 40] [--data DIR ...] [--scale S|auto]
+                                    [--propagation] [--plane-fit] [--stages]
 
 On the held-out synthetic set (512x256) and on each Middlebury-2014 / KITTI-2015 folder
 given (occlusions from the left ground truth there), dense: SGBM's holes are filled from the
@@ -16,6 +17,7 @@ import sys
 from pathlib import Path
 
 from casstereo_core import StereoEstimator
+from casstereo_core.scaling import input_scale
 from casstereo_core.error_regions import COARSE_PX, Carryover, RegionErrors, analysis_sources, region_masks
 from casstereo_core.metrics import fill_holes_background
 from casstereo_core.progress import progress
@@ -28,7 +30,10 @@ def main() -> int:
     parser.add_argument("--pairs", type=int, default=40, help="held-out synthetic pairs (0: none)")
     parser.add_argument("--data", type=Path, nargs="*", default=[],
                         help="Middlebury-2014 or KITTI-2015 folders, one table each")
+    parser.add_argument("--scale", type=input_scale, default=1.0,
+                        help="the network's input scale; auto: as casstereo eval runs it (each pair's range)")
     parser.add_argument("--propagation", action="store_true", help="the network with the census propagation")
+    parser.add_argument("--plane-fit", action="store_true", help="the network with the plane fitting")
     parser.add_argument("--stages", action="store_true",
                         help="also bad-2 after each stage, and the first stage's gross errors the last keeps")
     args = parser.parse_args()
@@ -40,7 +45,8 @@ def main() -> int:
         carryover = Carryover()
         for p in progress(pairs, desc="regions", unit="pair"):
             masks = region_masks(p.left, p.disparity, p.occlusion)
-            out = estimator.predict(p.left, p.right, max_disparity=p.max_disparity, propagation=args.propagation)
+            out = estimator.predict(p.left, p.right, max_disparity=p.max_disparity, scale=args.scale,
+                                    propagation=args.propagation, plane_fit=args.plane_fit)
             ours.add(out.disparity, p.disparity, masks)
             if args.stages:
                 for counts, stage in zip(stages, out.stages):
@@ -48,8 +54,9 @@ def main() -> int:
                 carryover.add(out.stages[0], out.stages[-1], p.disparity, masks)
             filled = fill_holes_background(sgbm.predict(p.left, p.right, p.max_disparity).disparity)
             theirs.add(filled, p.disparity, masks)
-        with_propagation = ", census propagation" if args.propagation else ""
-        print(f"{title}, {args.weights or 'shipped weights'}{with_propagation}; dense\n")
+        options = (f", scale {args.scale}" + ", census propagation" * args.propagation
+                   + ", plane fitting" * args.plane_fit)
+        print(f"{title}, {args.weights or 'shipped weights'}{options}; dense\n")
         print("| region | % of pixels | bad-2 % | % of all bad | SGBM bad-2 % | SGBM % of all bad |")
         print("| --- | ---: | ---: | ---: | ---: | ---: |")
         for (name, share, bad, part), (_, _, sgbm_bad, sgbm_part) in zip(ours.rows(), theirs.rows()):
