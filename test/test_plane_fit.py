@@ -43,6 +43,7 @@ def test_flat_segments_split_at_a_colour_edge_of_equal_brightness():
     assert sorted(map(tuple, map(sorted, segments))) == sorted([tuple(a), tuple(b)])
     grey = np.repeat(_scene().mean(axis=2, keepdims=True), 3, axis=2).astype(np.uint8)
     assert len(flat_segments(grey)) == 1  # without the colours the two rectangles are one region
+    assert [len(s) for s in flat_segments(grey[..., 0])] == [len(s) for s in flat_segments(grey)]  # mono
     as16 = (_scene().astype(np.uint16) * 257)
     assert [len(s) for s in flat_segments(as16)] == [len(s) for s in segments]
     as_float = _scene().astype(np.float32) / 255.0
