@@ -51,11 +51,13 @@ def flat_segments(left: np.ndarray, flat_std: float = FLAT_STD, window: int = WI
         variance = spread if variance is None else cv2.max(variance, spread)
     flat = (variance < flat_std * flat_std).astype(np.uint8)
     count, labels, stats, _ = cv2.connectedComponentsWithStats(flat, connectivity=4)
+    areas = stats[:, cv2.CC_STAT_AREA]
+    kept = areas >= min_pixels
+    kept[0] = False  # label 0: the pixels that are not flat
     labels = labels.ravel()
-    order = np.argsort(labels, kind="stable")
-    bounds = np.cumsum(stats[:, cv2.CC_STAT_AREA])
-    segments = [order[bounds[k - 1]:bounds[k]] for k in range(1, count)
-                if stats[k, cv2.CC_STAT_AREA] >= min_pixels]
+    pixels = np.flatnonzero(kept[labels])
+    pixels = pixels[np.argsort(labels[pixels], kind="stable")]
+    segments = np.split(pixels, np.cumsum(areas[kept])[:-1]) if pixels.size else []
     return sorted(segments, key=len, reverse=True)
 
 
@@ -64,17 +66,26 @@ def ransac_plane(points: np.ndarray, values: np.ndarray, rng: np.random.Generato
     """The plane that most of ``values`` (N) at ``points`` (N x 3: x, y, 1) lie within
     ``inlier_px`` of. Returns (a, b, c) with value = a x + b y + c, and its inliers' share."""
     picks = rng.integers(0, len(values), (HYPOTHESES, 3))
-    triples = points[picks]
-    solvable = np.abs(np.linalg.det(triples)) > 1e-6
+    x, y, v = points[picks, 0], points[picks, 1], values[picks]  # HYPOTHESES x 3 each
+    ux, uy, uv = x[:, 1] - x[:, 0], y[:, 1] - y[:, 0], v[:, 1] - v[:, 0]
+    wx, wy, wv = x[:, 2] - x[:, 0], y[:, 2] - y[:, 0], v[:, 2] - v[:, 0]
+    det = ux * wy - uy * wx  # zero where the three pixels are collinear
+    solvable = np.abs(det) > 1e-6
     if not solvable.any():
         return np.zeros(3), 0.0
-    planes = np.linalg.solve(triples[solvable], values[picks][solvable][..., None])[..., 0]
+    a = (uv * wy - wv * uy)[solvable] / det[solvable]
+    b = (ux * wv - wx * uv)[solvable] / det[solvable]
+    planes = np.stack([a, b, v[solvable, 0] - a * x[solvable, 0] - b * y[solvable, 0]], axis=1)
     sample = rng.choice(len(values), min(SAMPLE, len(values)), replace=False)
     residuals = points[sample].astype(np.float32) @ planes.T.astype(np.float32) - values[sample, None].astype(np.float32)
     support = np.count_nonzero(np.abs(residuals) < inlier_px, axis=0)
     best = planes[np.argmax(support)]
     inliers = np.abs(points @ best - values) < inlier_px
-    refit = np.linalg.lstsq(points[inliers], values[inliers], rcond=None)[0]
+    chosen = points[inliers]
+    try:  # least squares by the normal equations (3 x 3)
+        refit = np.linalg.solve(chosen.T @ chosen, chosen.T @ values[inliers])
+    except np.linalg.LinAlgError:  # the inliers lie on a line
+        refit = best
     return refit, float((np.abs(points @ refit - values) < inlier_px).mean())
 
 
