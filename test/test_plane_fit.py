@@ -124,3 +124,21 @@ def test_bench_eval_and_node_parameters_take_it():
     assert parser.parse_args(["--plane-fit"]).plane_fit and not parser.parse_args([]).plane_fit
     from casstereo_ros.params import StereoParams
     assert StereoParams().plane_fit is False and StereoParams(plane_fit=True).plane_fit
+
+
+def test_settings_script_scores_each_setting_and_marks_the_modules():
+    import subprocess
+    import sys
+    from pathlib import Path
+    script = Path(__file__).resolve().parent.parent / "scripts" / "plane_fit_settings.py"
+    done = subprocess.run([sys.executable, str(script), "--pairs", "2", "--presets", "light_cas",
+                           "--settings", "5,5,0.3", "3,9,0.9"], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    rows = [line.split("|")[1:-1] for line in done.stdout.splitlines() if line.startswith("| ")][2:]
+    assert [r[0].strip() for r in rows] == ["network alone", "5,5,0.3 (module)", "3,9,0.9"]
+    network, module = ([float(v) for v in r[1:3]] for r in rows[:2])
+    assert module != network and 0.0 < module[1] < 100.0
+    assert int(rows[1][3]) + int(rows[1][4]) <= 2  # pairs better / worse, of the two
+    bad = subprocess.run([sys.executable, str(script), "--settings", "5,5.5,0.3"], capture_output=True,
+                         text=True, timeout=300)
+    assert bad.returncode == 2 and bad.stderr.startswith("error: each --settings entry is flat_std,window,min_inliers")
