@@ -435,6 +435,10 @@ def test_error_regions_script_tables_network_and_sgbm(tmp_path):
         for row, stage_row in zip(rows, stage_rows):  # the last stage is the network's disparity
             assert stage_row[0] == row[0] and float(stage_row[3]) == float(row[2])
             assert float(stage_row[5]) <= float(stage_row[4]) <= float(stage_row[1]) + 1e-9
+    fitted = subprocess.run([sys.executable, str(script), "--pairs", "1", "--scale", "auto", "--plane-fit"],
+                            capture_output=True, text=True, timeout=300)
+    assert fitted.returncode == 0, fitted.stderr
+    assert "shipped weights, scale auto, plane fitting; dense" in fitted.stdout
 
 
 def test_occlusion_from_disparity_finds_what_the_z_buffers_hide():
