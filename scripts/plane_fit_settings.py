@@ -15,8 +15,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-import numpy as np
-
 from casstereo_core import StereoEstimator, plane_fit
 from casstereo_core.data import TUNING_SEED_BASE
 from casstereo_core.evaluate import SYNTHETIC_HEIGHT, SYNTHETIC_MAX_DISPARITY, SYNTHETIC_WIDTH
@@ -26,12 +24,6 @@ from casstereo_core.selection import tuning_pairs
 
 DEFAULT_SETTINGS = [f"{s:g},{w},{m:g}" for w in (5, 7, 9) for s in (3, 4, 5, 6) for m in (0.3, 0.5)]
 CHANGED = 0.3  # points of a pair's bad-2
-
-
-def pair_bad2(prediction: np.ndarray, truth: np.ndarray) -> float:
-    """Bad-2 (%) of one pair over its valid pixels."""
-    valid = np.isfinite(truth) & (truth > 0)
-    return 100.0 * float((np.abs(prediction - truth)[valid] > 2.0).mean())
 
 
 def main() -> int:
@@ -55,12 +47,10 @@ def main() -> int:
         changed = {s: [0, 0] for s in settings}
         for i, p in enumerate(progress(pairs, desc=preset, unit="pair")):
             network = estimator.predict(p.left, p.right, max_disparity=SYNTHETIC_MAX_DISPARITY, scale="auto").disparity
-            scores[None].add(f"pair {i}", network, p.disparity)
-            before = pair_bad2(network, p.disparity)
+            before = scores[None].add(f"pair {i}", network, p.disparity)["bad2"]
             for setting in settings:
                 out = plane_fit.fit_planes(network, p.left, *setting)[0]
-                scores[setting].add(f"pair {i}", out, p.disparity)
-                delta = pair_bad2(out, p.disparity) - before
+                delta = scores[setting].add(f"pair {i}", out, p.disparity)["bad2"] - before
                 changed[setting][0] += int(delta < -CHANGED)
                 changed[setting][1] += int(delta > CHANGED)
         print(f"{preset}\n")
