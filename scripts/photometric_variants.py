@@ -43,7 +43,7 @@ def _noise(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 def _white_balance(image: np.ndarray) -> np.ndarray:
     if image.ndim == 2:
         return image
-    return _clip(image * np.array([0.85, 1.0, 1.15])[: image.shape[2]])  # OpenCV's BGR order
+    return _clip(image * np.array([0.85, 1.0, 1.15]))  # OpenCV's BGR order
 
 
 def variants(rng: np.random.Generator) -> dict[str, Callable[[np.ndarray, np.ndarray], Views]]:
@@ -70,18 +70,19 @@ def write_variant(name: str, alter: Callable[[np.ndarray, np.ndarray], Views], p
     final = out / name
     partial = out / f".{name}.partial"
     shutil.rmtree(partial, ignore_errors=True)
-    for pair in pairs:
-        target = partial / pair.name
-        shutil.copytree(pair, target)
-        left = cv2.imread(str(pair / "im0.png"), cv2.IMREAD_UNCHANGED)
-        right = cv2.imread(str(pair / "im1.png"), cv2.IMREAD_UNCHANGED)
-        if left is None or right is None or left.dtype != np.uint8 or right.dtype != np.uint8:
-            shutil.rmtree(partial, ignore_errors=True)
-            raise ValueError(f"{pair}: im0.png and im1.png must be readable 8-bit images")
-        new_left, new_right = alter(left, right)
-        for file, image in (("im0.png", new_left), ("im1.png", new_right)):
-            if not cv2.imwrite(str(target / file), image):
-                raise RuntimeError(f"could not write {target / file}")
+    try:
+        for pair in pairs:
+            target = partial / pair.name
+            shutil.copytree(pair, target)
+            views = [cv2.imread(str(pair / f), cv2.IMREAD_UNCHANGED) for f in ("im0.png", "im1.png")]
+            if any(v is None or v.dtype != np.uint8 or v.ndim == 3 and v.shape[2] != 3 for v in views):
+                raise ValueError(f"{pair}: im0.png and im1.png must be readable 8-bit mono or colour images")
+            for file, image in zip(("im0.png", "im1.png"), alter(*views)):
+                if not cv2.imwrite(str(target / file), image):
+                    raise RuntimeError(f"could not write {target / file}")
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
     shutil.rmtree(final, ignore_errors=True)
     partial.rename(final)
     return final

@@ -46,3 +46,14 @@ def test_a_folder_without_pairs_is_one_error_line(tmp_path: Path):
     assert done.returncode == 2 and done.stderr.strip() == f"error: no pair folder (im0.png and im1.png) in {tmp_path / 'empty'}"
     missing = _run(tmp_path / "nothing", tmp_path / "out")
     assert missing.returncode == 2 and "Traceback" not in missing.stderr and "is not a folder" in missing.stderr
+
+
+def test_an_unreadable_image_is_one_error_line_and_leaves_no_partial_folder(tmp_path: Path):
+    source = tmp_path / "mb"
+    write_middlebury_scene(source / "Alpha", textured_pair("Alpha", 48, 96, 12, 1))
+    write_middlebury_scene(source / "Beta", textured_pair("Beta", 48, 96, 12, 2))
+    (source / "Beta" / "im1.png").write_bytes(b"garbage")
+    done = _run(source, tmp_path / "out")
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert done.stderr.strip() == f"error: {source / 'Beta'}: im0.png and im1.png must be readable 8-bit mono or colour images"
+    assert list((tmp_path / "out").iterdir()) == []
