@@ -257,13 +257,19 @@ def sources_json(reports: dict[str, EvalReport]) -> str:
 
 
 def default_sources(synthetic: int, data: Iterable[Path],
-                    synthetic_size: tuple[int, int] = (SYNTHETIC_WIDTH, SYNTHETIC_HEIGHT)
-                    ) -> list[PairSource]:
+                    synthetic_size: tuple[int, int] = (SYNTHETIC_WIDTH, SYNTHETIC_HEIGHT),
+                    synthetic_jpeg: int | None = None) -> list[PairSource]:
     """The held-out synthetic set (if `synthetic` > 0; `synthetic_size` W x H, the same scenes
-    rendered at that size) and each real-pair folder (validated now; its pair names prefixed
-    by the folder's name so sources never clash)."""
+    rendered at that size), the same pairs JPEG-compressed at quality `synthetic_jpeg` (if
+    given), and each real-pair folder (validated now; its pair names prefixed by the folder's
+    name so sources never clash)."""
     if synthetic < 0:
         raise ValueError(f"--synthetic must be >= 0, got {synthetic}")
+    if synthetic_jpeg is not None:
+        if not 1 <= synthetic_jpeg <= 100:
+            raise ValueError(f"--synthetic-jpeg {synthetic_jpeg}: a JPEG quality, between 1 and 100")
+        if not synthetic:
+            raise ValueError("--synthetic-jpeg compresses the held-out pairs: give --synthetic N as well")
     width, height = synthetic_size
     if min(width, height) < MIN_SYNTHETIC_SIDE:
         raise ValueError(f"--synthetic-size {width}x{height}: both sides must be at least "
@@ -273,6 +279,11 @@ def default_sources(synthetic: int, data: Iterable[Path],
         sources.append(PairSource(
             f"heldout synthetic ({_pairs(synthetic)}, {width}x{height})",
             synthetic_pairs(synthetic, height, width, SYNTHETIC_MAX_DISPARITY), synthetic))
+    if synthetic_jpeg is not None:
+        sources.append(PairSource(
+            f"heldout synthetic ({_pairs(synthetic)}, {width}x{height}, JPEG quality {synthetic_jpeg})",
+            _prefixed(f"jpeg{synthetic_jpeg}", synthetic_pairs(synthetic, height, width, SYNTHETIC_MAX_DISPARITY,
+                                                               synthetic_jpeg)), synthetic))
     for root in data:
         name = Path(root).resolve().name
         sources.append(PairSource(f"real: {name}", _prefixed(name, iter_pairs(root)),
@@ -339,12 +350,13 @@ def render_panel(pair: PairRecord, outputs: dict[str, np.ndarray],
     return np.vstack(rows)
 
 
-def synthetic_pairs(count: int, height: int, width: int,
-                    max_disparity: float) -> Iterator[PairRecord]:
-    """Held-out synthetic pairs from casstereo_core.data.heldout_set as PairRecords."""
+def synthetic_pairs(count: int, height: int, width: int, max_disparity: float,
+                    jpeg_quality: int | None = None) -> Iterator[PairRecord]:
+    """Held-out synthetic pairs from casstereo_core.data.heldout_set as PairRecords (both views
+    JPEG-compressed at ``jpeg_quality`` if given)."""
     from .data import heldout_set
 
-    for index, sample in enumerate(heldout_set(count, height, width, max_disparity)):
+    for index, sample in enumerate(heldout_set(count, height, width, max_disparity, jpeg_quality=jpeg_quality)):
         yield PairRecord(f"synthetic-{index:03d}-seed{sample.seed}", sample.left, sample.right,
                          np.asarray(sample.disparity, dtype=np.float32), float(max_disparity))
 
@@ -376,6 +388,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar="WxH", help="size the held-out synthetic pairs are rendered at (the "
                                             "same seeds; object sizes are fractions of the image, "
                                             "the disparity range stays)")
+    parser.add_argument("--synthetic-jpeg", type=int, default=None, metavar="QUALITY",
+                        help="also score the held-out pairs with both views JPEG-compressed at this "
+                             "quality, as a compressed image stream delivers them (a table of its own)")
     parser.add_argument("--data", type=Path, nargs="+", action="extend", metavar="DIR",
                         help="Middlebury 2014 or KITTI 2015 directory (repeatable)")
     parser.add_argument("--out", type=Path, default=Path("out/eval"),
@@ -427,7 +442,8 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--scale must be positive, got {args.scale}")
         from .bench import parse_size
 
-        sources = default_sources(args.synthetic, args.data or [], parse_size(args.synthetic_size))
+        sources = default_sources(args.synthetic, args.data or [], parse_size(args.synthetic_size),
+                                  args.synthetic_jpeg)
         if not sources:
             raise ValueError("nothing to evaluate: give --synthetic N and/or --data DIR")
         methods = _build_methods(args)

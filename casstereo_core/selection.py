@@ -25,9 +25,15 @@ class TuningScore:
     bad2: float
 
 
-def tuning_pairs(count: int, max_disparity: float = SYNTHETIC_MAX_DISPARITY) -> list[StereoSample]:
-    """The first ``count`` tuning pairs, SYNTHETIC_HEIGHT x SYNTHETIC_WIDTH."""
-    return heldout_set(count, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, max_disparity, base=TUNING_SEED_BASE)
+def tuning_pairs(count: int, max_disparity: float = SYNTHETIC_MAX_DISPARITY,
+                 jpeg_quality: int | None = None) -> list[StereoSample]:
+    """The first ``count`` tuning pairs, SYNTHETIC_HEIGHT x SYNTHETIC_WIDTH; with ``jpeg_quality``,
+    followed by the same pairs with both views JPEG-compressed at that quality (2 x ``count``)."""
+    pairs = heldout_set(count, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, max_disparity, base=TUNING_SEED_BASE)
+    if jpeg_quality is not None:
+        pairs += heldout_set(count, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, max_disparity, base=TUNING_SEED_BASE,
+                             jpeg_quality=jpeg_quality)
+    return pairs
 
 
 def score(estimator: StereoEstimator, pairs: list[StereoSample]) -> tuple[float, float]:

@@ -66,6 +66,7 @@ class Recipe:
     train_only: str = ""
     low_noise: float = 0.0
     new_lr: float | None = None
+    jpeg: float = 0.0
 
     def schedule(self, step: int) -> float:
         """LR factor: linear warm-up, then cosine decay to 5 % at total_steps."""
@@ -126,6 +127,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="share of training pairs with a quarter of the sensor noise (a well-lit, "
                              "low-gain camera, like the DSLR-made Middlebury scenes; 0: all at the "
                              "robot-camera range)")
+    parser.add_argument("--jpeg", type=float, default=0.0,
+                        help="share of training pairs whose views are both JPEG-compressed (quality "
+                             "30-95), as image_transport's compressed streams and compressed bags deliver them")
     parser.add_argument("--distribution-loss", type=float, default=0.0,
                         help="weight of each stage's cross-entropy against the ground truth's "
                              "disparity histogram over its hypotheses (0: smooth-L1 only)")
@@ -262,10 +266,11 @@ def _single_threaded_worker(worker_id: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def data_text(scenes: str, low_noise: float) -> str:
+def data_text(scenes: str, low_noise: float, jpeg: float) -> str:
     """The training data, as the weights' provenance records it."""
     text = f"casstereo_core.data procedural scenes ({scenes})"
-    return text + (f", {low_noise:.0%} of the pairs at low sensor noise" if low_noise else "")
+    text += f", {low_noise:.0%} of the pairs at low sensor noise" if low_noise else ""
+    return text + (f", {jpeg:.0%} of the pairs JPEG-compressed" if jpeg else "")
 
 
 def load_checkpoint(path: Path, recipe: Recipe) -> dict:
@@ -395,13 +400,14 @@ def run(args: argparse.Namespace) -> int:
         print(text, file=sys.stderr)
     workers = data_workers(args.workers, device)
     height, width = _crop(args.crop)
-    if not 0.0 <= args.low_noise <= 1.0:
-        raise ValueError(f"--low-noise {args.low_noise}: a share of the training pairs, between 0 and 1")
+    for flag, share in (("--low-noise", args.low_noise), ("--jpeg", args.jpeg)):
+        if not 0.0 <= share <= 1.0:
+            raise ValueError(f"{flag} {share}: a share of the training pairs, between 0 and 1")
     preset: Preset = load_preset(args.preset)
     out = Path(args.out or f"runs/{preset.name}")
     recipe = Recipe(preset.name, args.batch * world, height, width, args.lr, args.weight_decay,
                     args.steps, args.warmup, args.clip, args.seed, args.augment, args.scenes,
-                    args.distribution_loss, args.single_modal, args.train_only, args.low_noise, args.new_lr)
+                    args.distribution_loss, args.single_modal, args.train_only, args.low_noise, args.new_lr, args.jpeg)
     ckpt_path = out / CHECKPOINT
     if not args.resume and ckpt_path.exists():
         raise CheckpointError(f"{ckpt_path} exists: pass --resume to continue it, or choose another --out")
@@ -443,7 +449,7 @@ def run(args: argparse.Namespace) -> int:
 
     dataset = ProceduralStereoDataset(args.steps * recipe.batch, height, width, preset.max_disparity,
                                       base_seed=args.seed, config=SCENE_SETS[args.scenes], augment=args.augment,
-                                      low_noise=args.low_noise)
+                                      low_noise=args.low_noise, jpeg=args.jpeg)
     remaining = max(0, args.steps - step)
     loader = DataLoader(dataset, batch_size=args.batch,
                         sampler=SeedRange(step * recipe.batch, remaining, args.batch, rank, world),
@@ -479,7 +485,7 @@ def run(args: argparse.Namespace) -> int:
                "epe": f"{avg['epe']:.3f}", "bad2": f"{avg['bad2']:.2f}", "val_epe": "", "val_bad2": ""}
         provenance = {"recipe": {**vars(recipe), "optimizer": "AdamW", "schedule": "warm-up + cosine",
                                  "loss": loss_text(preset, recipe),
-                                 "data": data_text(args.scenes, args.low_noise)},
+                                 "data": data_text(args.scenes, args.low_noise, args.jpeg)},
                       "steps": step, "samples": step * recipe.batch, "train_minutes": round(minutes, 1),
                       "hardware": hardware(device), "precision": precision_text(precisions),
                       "weight_average": f"EMA, decay {ema.decay}" if ema else "none"}

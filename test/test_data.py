@@ -12,7 +12,7 @@ from casstereo_core.data import (
     HELDOUT_SEED_BASE, TUNING_SEED_BASE, ProceduralStereoDataset, SceneConfig, StereoSample, heldout_set,
     render_pair,
 )
-from casstereo_core.data.camera import camera_effects, training_effects
+from casstereo_core.data.camera import JPEG_QUALITY, camera_effects, jpeg_compress, training_effects
 from casstereo_core.data.scenes import make_layer, render_layers
 from casstereo_core.data.textures import FORBIDDEN_PHOTOS, PHOTO_NAMES, photo_bank, random_texture
 
@@ -213,6 +213,36 @@ def test_low_noise_pairs_carry_less_sensor_noise() -> None:
     quiet = camera_effects(flat, flat, np.random.default_rng(3), noise=0.25)[1].astype(np.float32)
     loud = camera_effects(flat, flat, np.random.default_rng(3))[1].astype(np.float32)
     assert 0.0 < np.abs(np.diff(quiet, axis=1)).mean() < np.abs(np.diff(loud, axis=1)).mean()
+
+
+def test_jpeg_pairs_are_the_same_pairs_compressed_last() -> None:
+    """--jpeg 0 draws nothing (runs before the option keep their pairs); a compressed pair is the
+    uncompressed one through JPEG at one quality of JPEG_QUALITY for both views."""
+    sample = render_pair(5, H, W, MAX_D, augment=False)
+    compressed = 0
+    for seed in range(8):
+        plain = training_effects(sample.left, sample.right, np.random.default_rng(seed))
+        for x, y in zip(plain, training_effects(sample.left, sample.right, np.random.default_rng(seed), jpeg=0.0)):
+            np.testing.assert_array_equal(x, y)
+        left, right = training_effects(sample.left, sample.right, np.random.default_rng(seed), jpeg=1.0)
+        qualities = [q for q in range(JPEG_QUALITY[0], JPEG_QUALITY[1] + 1)
+                     if np.array_equal(left, jpeg_compress(plain[0], q))
+                     and np.array_equal(right, jpeg_compress(plain[1], q))]
+        assert qualities, f"seed {seed}: not the plain pair through JPEG at one quality"
+        compressed += not np.array_equal(left, plain[0])
+    assert compressed == 8
+    assert np.abs(jpeg_compress(sample.left, 30).astype(int) - sample.left).mean() > \
+        np.abs(jpeg_compress(sample.left, 95).astype(int) - sample.left).mean() > 0
+
+
+def test_compressed_heldout_pairs_keep_scene_and_ground_truth() -> None:
+    clean, compressed = heldout_set(2, 48, 96, 32.0), heldout_set(2, 48, 96, 32.0, jpeg_quality=60)
+    for a, b in zip(clean, compressed):
+        np.testing.assert_array_equal(a.disparity, b.disparity)
+        np.testing.assert_array_equal(b.left, jpeg_compress(a.left, 60))
+        np.testing.assert_array_equal(b.right, jpeg_compress(a.right, 60))
+    with pytest.raises(ValueError, match="JPEG quality 0: between 1 and 100"):
+        heldout_set(1, 48, 96, 32.0, jpeg_quality=0)
 
 
 def test_texture_bank_excludes_stereo_test_data() -> None:

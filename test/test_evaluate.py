@@ -197,6 +197,8 @@ def test_arguments() -> None:
     (("--synthetic", "1", "--scale", "0"), "--scale"),
     (("--synthetic", "1", "--synthetic-size", "48x256"), "--synthetic-size 48x256"),
     (("--synthetic", "1", "--synthetic-size", "wide"), "'wide'"),
+    (("--synthetic", "1", "--synthetic-jpeg", "101"), "--synthetic-jpeg 101: a JPEG quality"),
+    (("--data", "{mb}", "--synthetic-jpeg", "60"), "give --synthetic N as well"),
     (("--data", "{mb}", "--weights", "{tmp}/absent.safetensors"), "absent.safetensors"),
 ])
 def test_run_expected_failures(tmp_path: Path, middlebury: Path, capsys: pytest.CaptureFixture,
@@ -338,6 +340,22 @@ def test_synthetic_pairs_from_heldout_set() -> None:
     for pair in pairs:
         assert pair.left.shape == (64, 128, 3) and pair.disparity.shape == (64, 128)
         assert pair.max_disparity == 32.0
+
+
+def test_synthetic_jpeg_scores_the_compressed_pairs_in_a_table_of_their_own(
+        tmp_path: Path, weights: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "out"
+    args = parse("--weights", str(weights), "--synthetic", "1", "--synthetic-size", "160x96",
+                 "--synthetic-jpeg", "40", "--out", str(out))
+    assert run(args) == 0
+    printed = capsys.readouterr().out
+    assert "## heldout synthetic (1 pair, 160x96)" in printed
+    assert "## heldout synthetic (1 pair, 160x96, JPEG quality 40)" in printed
+    sources = json.loads((out / "eval.json").read_text())["sources"]
+    clean, compressed = (sources[t]["methods"]["SGBM"]["overall"] for t in (
+        "heldout synthetic (1 pair, 160x96)", "heldout synthetic (1 pair, 160x96, JPEG quality 40)"))
+    assert clean["epe"] != compressed["epe"]
+    assert len(list((out / "panels").iterdir())) == 2
 
 
 def test_run_renders_the_synthetic_set_at_the_size_asked(tmp_path: Path, weights: Path,

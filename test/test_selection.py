@@ -3,6 +3,7 @@ import importlib.util
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from casstereo_core.cascade import build_model
@@ -71,6 +72,29 @@ def test_weights_ship_only_when_they_beat_the_current_file_on_the_tuning_pairs(t
     metadata = read_weights(stale)[2]
     assert '"chosen_from": 2' in metadata["selection"] and '"tuning_pairs": 2' in metadata["selection"]
     assert "synthetic" in metadata["evaluation"] and (tmp_path / "b" / "eval.md").is_file()
+
+
+def test_jpeg_tuning_pairs_are_the_pairs_then_their_compressed_copies():
+    from casstereo_core.data.camera import jpeg_compress
+    (plain,), pool = tuning_pairs(1), tuning_pairs(1, jpeg_quality=50)
+    assert len(pool) == 2
+    np.testing.assert_array_equal(pool[0].left, plain.left)
+    np.testing.assert_array_equal(pool[1].left, jpeg_compress(plain.left, 50))
+    np.testing.assert_array_equal(pool[1].disparity, plain.disparity)
+
+
+def test_shipping_chosen_with_compressed_pairs_records_and_reports_them(tmp_path, capsys):
+    ship = _ship_weights()
+    target = _untrained(tmp_path / "target.safetensors", 4)
+    assert ship.main([str(shipped_weights("light_cas")), "--tuning", "1", "--jpeg-quality", "60", "--synthetic", "1",
+                      "--into", str(target), "--out", str(tmp_path / "c")]) == 0
+    assert "and the same 1 at JPEG quality 60" in capsys.readouterr().out
+    metadata = read_weights(target)[2]
+    assert '"jpeg_quality": 60' in metadata["selection"] and "--jpeg-quality 60" in metadata["evaluation"]
+    assert "JPEG quality 60" in (tmp_path / "c" / "eval.md").read_text()
+    assert ship.main([str(target), "--jpeg-quality", "0", "--into", str(tmp_path / "y.safetensors")]) == 2
+    err = capsys.readouterr().err
+    assert err == "error: --jpeg-quality 0: between 1 and 100\n"
 
 
 def test_ship_weights_names_a_bad_candidate_in_one_line(tmp_path, capsys):

@@ -85,6 +85,17 @@ def test_low_noise_is_part_of_the_recipe_and_checked(tmp_path, capsys):
     assert "--low-noise 1.5: a share of the training pairs, between 0 and 1" in err and err.count("\n") == 1
 
 
+def test_jpeg_share_is_part_of_the_recipe_and_checked(tmp_path, capsys):
+    from casstereo_core.weights import read_weights
+    assert _train(tmp_path, "--stop-after", "1", "--jpeg", "0.3") == 0
+    assert "30% of the pairs JPEG-compressed" in read_weights(tmp_path / "model.safetensors")[2]["recipe"]
+    assert _train(tmp_path, "--stop-after", "1", "--resume") == 2
+    assert "has jpeg=0.3, this run asks for 0.0" in capsys.readouterr().err
+    assert _train(tmp_path / "bad", "--jpeg", "-0.1") == 2
+    err = capsys.readouterr().err
+    assert "--jpeg -0.1: a share of the training pairs, between 0 and 1" in err and err.count("\n") == 1
+
+
 def test_missing_checkpoint_on_resume(tmp_path, capsys):
     assert _train(tmp_path / "none", "--resume") == 2
     assert "none/checkpoint.pt does not exist" in capsys.readouterr().err

@@ -19,6 +19,7 @@ _GAUSS_TABLE = ndtri((np.arange(256) + 0.5) / 256.0).astype(np.float32)
 _GAUSS_TABLE /= _GAUSS_TABLE.std()
 LOW_NOISE = 0.25  # a low-noise training pair's sensor noise (a well-lit, low-gain camera), times the usual
 _ERASER_REFERENCE_WIDTH = 960.0  # eraser sizes of 50-200 px are quoted for ~960 px wide images
+JPEG_QUALITY = (30, 95)  # a compressed training pair's JPEG quality range (image_transport's default is 80)
 
 
 def _vignetting(h: int, w: int, rng: np.random.Generator) -> np.ndarray:
@@ -146,12 +147,23 @@ def _greyscale(image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), cv2.COLOR_GRAY2RGB)
 
 
-def training_effects(left: np.ndarray, right: np.ndarray, rng: np.random.Generator, low_noise: float = 0.0
-                     ) -> tuple[np.ndarray, np.ndarray]:
+def jpeg_compress(image: np.ndarray, quality: int) -> np.ndarray:
+    """One HxWx3 uint8 RGB view through JPEG encoding at ``quality`` (1-100) and back, as a
+    compressed image stream delivers it (4:2:0 chroma subsampling, OpenCV's default)."""
+    ok, encoded = cv2.imencode(".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise RuntimeError(f"JPEG encoding at quality {quality} failed")
+    return cv2.cvtColor(cv2.imdecode(encoded, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+
+def training_effects(left: np.ndarray, right: np.ndarray, rng: np.random.Generator, low_noise: float = 0.0,
+                     jpeg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Full training pipeline: misalignment, camera effects, independent colour jitter per view,
     occasional grayscale for both views, right-view eraser patches (p 0.5). ``low_noise`` is the
-    chance of a pair with LOW_NOISE times the sensor noise (0 draws nothing, so that the random
-    stream of runs before the option stays the same). HxWx3 uint8 in/out."""
+    chance of a pair with LOW_NOISE times the sensor noise, ``jpeg`` the chance of a pair whose
+    views are both JPEG-compressed last, at one quality drawn from JPEG_QUALITY (0 draws nothing
+    for either, so that the random stream of runs before the option stays the same). HxWx3 uint8
+    in/out."""
     right = misalign_right(right, rng)
     noise = LOW_NOISE if low_noise > 0 and rng.random() < low_noise else 1.0
     left, right = camera_effects(left, right, rng, noise)
@@ -160,4 +172,7 @@ def training_effects(left: np.ndarray, right: np.ndarray, rng: np.random.Generat
         left, right = _greyscale(left), _greyscale(right)
     if rng.random() < 0.5:
         right = _erase(right, rng)
+    if jpeg > 0 and rng.random() < jpeg:
+        quality = int(rng.integers(JPEG_QUALITY[0], JPEG_QUALITY[1] + 1))
+        left, right = jpeg_compress(left, quality), jpeg_compress(right, quality)
     return left, right

@@ -15,14 +15,15 @@ _AUGMENT_STREAM = 1
 
 def render_pair(seed: int, height: int, width: int, max_disparity: float = 192.0,
                 config: SceneConfig | SceneMix | None = None, augment: bool = True,
-                low_noise: float = 0.0) -> StereoSample:
+                low_noise: float = 0.0, jpeg: float = 0.0) -> StereoSample:
     """Render scene ``seed`` (HxW). ``augment`` adds camera effects and training augmentations
-    (``low_noise``: the chance of a pair with less sensor noise, see ``training_effects``);
+    (``low_noise``: the chance of a pair with less sensor noise, ``jpeg`` of a JPEG-compressed
+    one, see ``training_effects``);
     the scene geometry and ground truth do not depend on them."""
     sample = render_scene(seed, height, width, max_disparity, config)
     if augment:
         sample.left, sample.right = training_effects(sample.left, sample.right,
-                                                     np.random.default_rng([int(seed), _AUGMENT_STREAM]), low_noise)
+                                                     np.random.default_rng([int(seed), _AUGMENT_STREAM]), low_noise, jpeg)
     return sample
 
 
@@ -36,7 +37,7 @@ class ProceduralStereoDataset(Dataset):
 
     def __init__(self, num_samples: int, height: int, width: int, max_disparity: float = 192.0,
                  base_seed: int = 0, config: SceneConfig | SceneMix | None = None, augment: bool = True,
-                 low_noise: float = 0.0) -> None:
+                 low_noise: float = 0.0, jpeg: float = 0.0) -> None:
         if num_samples < 0:
             raise ValueError(f"num_samples must be non-negative, got {num_samples}")
         if base_seed < 0 or base_seed + num_samples > TUNING_SEED_BASE:
@@ -50,6 +51,7 @@ class ProceduralStereoDataset(Dataset):
         self.config = config or SceneConfig()
         self.augment = augment
         self.low_noise = low_noise
+        self.jpeg = jpeg
 
     def __len__(self) -> int:
         return self.num_samples
@@ -62,7 +64,7 @@ class ProceduralStereoDataset(Dataset):
         if not 0 <= index < self.num_samples:
             raise IndexError(f"index {i} out of range for {self.num_samples} samples")
         sample = render_pair(self.base_seed + index, self.height, self.width, self.max_disparity,
-                             self.config, self.augment, self.low_noise)
+                             self.config, self.augment, self.low_noise, self.jpeg)
         return {
             "left": _to_chw(sample.left),
             "right": _to_chw(sample.right),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .camera import camera_effects
+from .camera import camera_effects, jpeg_compress
 from .scenes import SceneConfig, StereoSample, render_scene
 
 # Training draws its seeds below TUNING_SEED_BASE. The tuning pairs, from there, are what
@@ -23,13 +23,19 @@ def heldout_seeds(count: int = 40, base: int = HELDOUT_SEED_BASE) -> list[int]:
 
 
 def heldout_set(count: int = 40, height: int = 256, width: int = 512,
-                max_disparity: float = 192.0, base: int = HELDOUT_SEED_BASE) -> list[StereoSample]:
+                max_disparity: float = 192.0, base: int = HELDOUT_SEED_BASE,
+                jpeg_quality: int | None = None) -> list[StereoSample]:
     """Deterministic held-out pairs with realistic camera effects (no training-only augmentation);
-    ``base=TUNING_SEED_BASE`` gives pairs of the same kind to choose inference settings on."""
+    ``base=TUNING_SEED_BASE`` gives pairs of the same kind to choose inference settings on.
+    ``jpeg_quality`` (1-100) JPEG-compresses both views of every pair last."""
+    if jpeg_quality is not None and not 1 <= jpeg_quality <= 100:
+        raise ValueError(f"JPEG quality {jpeg_quality}: between 1 and 100")
     samples = []
     for seed in heldout_seeds(count, base):
         sample = render_scene(seed, height, width, max_disparity, SceneConfig())
         sample.left, sample.right = camera_effects(sample.left, sample.right,
                                                    np.random.default_rng([seed, _CAMERA_STREAM]))
+        if jpeg_quality is not None:
+            sample.left, sample.right = jpeg_compress(sample.left, jpeg_quality), jpeg_compress(sample.right, jpeg_quality)
         samples.append(sample)
     return samples
