@@ -7,13 +7,18 @@ Sormann and Karner, ICPR 2006) models the disparity inside a colour segment as a
 is exact for a planar surface in a rectified pair (d = a x + b y + c). Here a segment is a
 4-connected region where every channel's ``WINDOW`` x ``WINDOW`` standard deviation is below
 ``FLAT_STD`` grey levels (so a colour edge, even between equally bright colours, splits two
-regions), of at least ``MIN_PIXELS`` pixels. Its plane is found by RANSAC on the network's own
-disparities (``HYPOTHESES`` planes through three random pixels, each scored by how many of up
-to ``SAMPLE`` pixels lie within ``INLIER_PX`` of it, the best refitted by least squares to its
-inliers). A segment whose plane explains at least ``MIN_INLIERS`` of its pixels takes the
-plane everywhere, clipped to the network's range there; any other (a curved surface, or two
-surfaces in one segment) keeps the network's disparity. The settings were chosen on the
-procedural tuning pairs (``scripts/plane_fit_settings.py``) with the shipped ``light_cas`` and
+regions), of at least ``MIN_PIXELS`` pixels. Sensor noise alone gives a flat region a standard
+deviation near the noise's and breaks it into specks too small to fit, so on a noisy image the
+bound rises to ``NOISE_FACTOR`` times the image's noise floor, up to ``MAX_FLAT_STD``. The floor
+is the ``NOISE_PERCENTILE`` th percentile of that standard deviation (its flattest windows; a
+global noise estimate would rise with texture elsewhere in the image). Its plane is found by
+RANSAC on the network's own disparities (``HYPOTHESES`` planes through three random pixels,
+each scored by how many of up to ``SAMPLE`` pixels lie within ``INLIER_PX`` of it, the best
+refitted by least squares to its inliers). A segment whose plane explains at least
+``MIN_INLIERS`` of its pixels takes the plane everywhere, clipped to the network's range there;
+any other (a curved surface, or two surfaces in one segment) keeps the network's disparity. The
+settings were chosen on the procedural tuning pairs, as rendered and with added noise
+(``scripts/plane_fit_settings.py [--noisy]``), with the shipped ``light_cas`` and
 ``light_cas_288_candidates`` weights, never on a real pair.
 """
 from __future__ import annotations
@@ -22,6 +27,9 @@ import cv2
 import numpy as np
 
 FLAT_STD = 5.0
+NOISE_FACTOR = 1.75
+NOISE_PERCENTILE = 5.0
+MAX_FLAT_STD = 15.0  # a safety bound, not chosen on data: images of noise up to ~8 grey levels stay below it
 WINDOW = 5
 MIN_PIXELS = 200
 INLIER_PX = 1.0
@@ -38,10 +46,9 @@ def grey_levels(image: np.ndarray) -> np.ndarray:
     return levels[..., None] if levels.ndim == 2 else levels
 
 
-def flat_segments(left: np.ndarray, flat_std: float = FLAT_STD, window: int = WINDOW,
-                  min_pixels: int = MIN_PIXELS) -> list[np.ndarray]:
-    """The flat segments of ``left`` (H x W or H x W x C): for each, the flat indices
-    (into H * W) of its pixels, largest first."""
+def local_variance(left: np.ndarray, window: int = WINDOW) -> np.ndarray:
+    """H x W float32: the largest over ``left``'s channels of its ``window`` x ``window`` variance
+    (grey levels squared, as ``grey_levels``)."""
     levels = grey_levels(left)
     variance = None
     for c in range(levels.shape[2]):
@@ -49,7 +56,26 @@ def flat_segments(left: np.ndarray, flat_std: float = FLAT_STD, window: int = WI
         mean = cv2.blur(channel, (window, window))
         spread = cv2.blur(channel * channel, (window, window)) - mean * mean
         variance = spread if variance is None else cv2.max(variance, spread)
-    flat = (variance < flat_std * flat_std).astype(np.uint8)
+    return variance
+
+
+def flat_threshold(variance: np.ndarray, flat_std: float = FLAT_STD, noise_factor: float = NOISE_FACTOR) -> float:
+    """The flat test's standard deviation bound for an image of ``local_variance`` ``variance``:
+    ``flat_std``, or ``noise_factor`` times its noise floor where that is more, up to MAX_FLAT_STD
+    (never below ``flat_std``; ``noise_factor`` 0 gives ``flat_std``)."""
+    if not noise_factor:
+        return flat_std
+    floor = float(np.sqrt(max(0.0, float(np.percentile(variance, NOISE_PERCENTILE)))))
+    return max(flat_std, min(MAX_FLAT_STD, noise_factor * floor))
+
+
+def flat_segments(left: np.ndarray, flat_std: float = FLAT_STD, window: int = WINDOW,
+                  min_pixels: int = MIN_PIXELS, noise_factor: float = NOISE_FACTOR) -> list[np.ndarray]:
+    """The flat segments of ``left`` (H x W or H x W x C): for each, the flat indices
+    (into H * W) of its pixels, largest first."""
+    variance = local_variance(left, window)
+    threshold = flat_threshold(variance, flat_std, noise_factor)
+    flat = (variance < threshold * threshold).astype(np.uint8)
     count, labels, stats, _ = cv2.connectedComponentsWithStats(flat, connectivity=4)
     areas = stats[:, cv2.CC_STAT_AREA]
     kept = areas >= min_pixels
@@ -90,9 +116,11 @@ def ransac_plane(points: np.ndarray, values: np.ndarray, rng: np.random.Generato
 
 
 def fit_planes(disparity: np.ndarray, left: np.ndarray, flat_std: float = FLAT_STD, window: int = WINDOW,
-               min_inliers: float = MIN_INLIERS) -> tuple[np.ndarray, np.ndarray]:
+               min_inliers: float = MIN_INLIERS, noise_factor: float = NOISE_FACTOR
+               ) -> tuple[np.ndarray, np.ndarray]:
     """The disparity with each flat segment of ``left`` replaced by its plane (see the module's
-    docstring; ``scripts/plane_fit_settings.py`` tries other settings). Deterministic.
+    docstring; ``flat_threshold`` for ``flat_std`` and ``noise_factor``;
+    ``scripts/plane_fit_settings.py`` tries other settings). Deterministic.
 
     disparity: H x W float32 in pixels of ``left`` (NaN where unknown: left so, and not
     fitted); left: H x W or H x W x C. Returns (disparity H x W float32, fitted H x W bool).
@@ -103,7 +131,7 @@ def fit_planes(disparity: np.ndarray, left: np.ndarray, flat_std: float = FLAT_S
     values = np.ascontiguousarray(disparity, dtype=np.float32).ravel()
     fitted_values = values.copy()
     fitted = np.zeros(h * w, dtype=bool)
-    for segment in flat_segments(left, flat_std, window):
+    for segment in flat_segments(left, flat_std, window, noise_factor=noise_factor):
         segment = segment[np.isfinite(values[segment])]
         if len(segment) < MIN_PIXELS:
             continue

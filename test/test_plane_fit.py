@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from casstereo_core import StereoEstimator
-from casstereo_core.plane_fit import MIN_PIXELS, WINDOW, fit_planes, flat_segments, ransac_plane
+from casstereo_core.plane_fit import (FLAT_STD, MAX_FLAT_STD, MIN_PIXELS, NOISE_FACTOR, WINDOW, fit_planes,
+                                      flat_segments, flat_threshold, local_variance, ransac_plane)
 
 H, W = 96, 192
 A_ROWS, A_COLS = slice(16, 80), slice(20, 90)  # flat segment A
@@ -49,6 +50,39 @@ def test_flat_segments_split_at_a_colour_edge_of_equal_brightness():
     as_float = _scene().astype(np.float32) / 255.0
     assert [len(s) for s in flat_segments(as_float)] == [len(s) for s in segments]
     assert flat_segments(_scene()[:20, :20]) == []  # nothing of MIN_PIXELS
+
+
+def _noisy(image: np.ndarray, sigma: float, seed: int = 5) -> np.ndarray:
+    noise = np.random.default_rng(seed).normal(0, sigma, image.shape)
+    return np.clip(np.round(image + noise), 0, 255).astype(np.uint8)
+
+
+def test_the_flat_bound_follows_the_noise_floor_not_the_texture():
+    scene = _scene()  # half random texture, half flat with 1 grey level of noise
+    assert flat_threshold(local_variance(scene)) == FLAT_STD
+    noisy = _noisy(scene, 4.0)  # the flat rectangles now have a standard deviation near 4
+    bound = flat_threshold(local_variance(noisy))
+    assert NOISE_FACTOR * 3.0 < bound < NOISE_FACTOR * 4.5
+    assert flat_threshold(local_variance(noisy), noise_factor=0) == FLAT_STD
+    texture = np.random.default_rng(6).integers(0, 256, (H, W, 3)).astype(np.uint8)  # no flat window anywhere
+    assert flat_threshold(local_variance(texture)) == MAX_FLAT_STD
+
+
+def test_noise_does_not_break_the_flat_segments_into_specks():
+    noisy = _noisy(_scene(), 6.0)
+    inner = {len(np.flatnonzero(_inner(r, c))) for r, c in ((A_ROWS, A_COLS), (B_ROWS, B_COLS))}
+    fixed = flat_segments(noisy, noise_factor=0)  # at the fixed bound: specks, most below MIN_PIXELS
+    assert sum(map(len, fixed)) < 0.3 * sum(inner)
+    segments = flat_segments(noisy)
+    assert len(segments) == 2 and all(0.9 * min(inner) < len(s) <= max(inner) for s in segments)
+    truth = _plane(0.0, 0.0, 12.0)
+    truth[A_ROWS, A_COLS] = _plane(0.05, 0.02, 30.0)[A_ROWS, A_COLS]
+    network = truth + np.random.default_rng(7).normal(0, 0.2, truth.shape).astype(np.float32)
+    wandering = np.random.default_rng(8).random(truth.shape) < 0.3
+    network[wandering] += 9.0
+    out, fitted = fit_planes(network, noisy)
+    assert fitted.sum() > 0.9 * sum(inner)
+    assert np.abs(out - truth)[fitted].max() < 0.2
 
 
 def test_ransac_plane_ignores_a_minority_of_outliers():
@@ -131,14 +165,15 @@ def test_settings_script_scores_each_setting_and_marks_the_modules():
     import sys
     from pathlib import Path
     script = Path(__file__).resolve().parent.parent / "scripts" / "plane_fit_settings.py"
-    done = subprocess.run([sys.executable, str(script), "--pairs", "2", "--presets", "light_cas",
-                           "--settings", "5,5,0.3", "3,9,0.9"], capture_output=True, text=True, timeout=300)
+    done = subprocess.run([sys.executable, str(script), "--pairs", "2", "--presets", "light_cas", "--noisy",
+                           "--settings", "5,5,0.3", "3,9,0.9,0"], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     rows = [line.split("|")[1:-1] for line in done.stdout.splitlines() if line.startswith("| ")][2:]
-    assert [r[0].strip() for r in rows] == ["network alone", "5,5,0.3 (module)", "3,9,0.9"]
-    network, module = ([float(v) for v in r[1:3]] for r in rows[:2])
-    assert module != network and 0.0 < module[1] < 100.0
-    assert int(rows[1][3]) + int(rows[1][4]) <= 2  # pairs better / worse, of the two
+    assert [r[0].strip() for r in rows] == ["network alone", f"5,5,0.3,{NOISE_FACTOR:g} (module)", "3,9,0.9,0"]
+    network, module = ([float(v) for v in r[1:5]] for r in rows[:2])
+    assert module != network and 0.0 < module[1] < 100.0 and 0.0 < module[3] < 100.0
+    assert network[1] != network[3]  # the noisy copies are other images
+    assert int(rows[1][5]) + int(rows[1][6]) <= 4  # pairs better / worse, of the two and their noisy copies
     bad = subprocess.run([sys.executable, str(script), "--settings", "5,5.5,0.3"], capture_output=True,
                          text=True, timeout=300)
     assert bad.returncode == 2 and bad.stderr.startswith("error: each --settings entry is flat_std,window,min_inliers")
