@@ -19,7 +19,7 @@ _GAUSS_TABLE = ndtri((np.arange(256) + 0.5) / 256.0).astype(np.float32)
 _GAUSS_TABLE /= _GAUSS_TABLE.std()
 LOW_NOISE = 0.25  # a low-noise training pair's sensor noise (a well-lit, low-gain camera), times the usual
 _ERASER_REFERENCE_WIDTH = 960.0  # eraser sizes of 50-200 px are quoted for ~960 px wide images
-JPEG_QUALITY = (30, 95)  # a compressed training pair's JPEG quality range (image_transport's default is 80)
+JPEG_QUALITY = (30, 95)  # a compressed training pair's JPEG quality range, both ends included
 
 
 def _vignetting(h: int, w: int, rng: np.random.Generator) -> np.ndarray:
