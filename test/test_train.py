@@ -74,26 +74,19 @@ def test_loss_options_are_part_of_the_recipe(tmp_path, capsys):
     assert _train(tmp_path / "old", "--stop-after", "1", "--resume") == 0
 
 
-def test_low_noise_is_part_of_the_recipe_and_checked(tmp_path, capsys):
+@pytest.mark.parametrize("flag, key, share, recorded, bad", [
+    ("--low-noise", "low_noise", "0.5", "50% of the pairs at low sensor noise", "1.5"),
+    ("--jpeg", "jpeg", "0.3", "30% of the pairs JPEG-compressed", "-0.1"),
+])
+def test_data_shares_are_part_of_the_recipe_and_checked(tmp_path, capsys, flag, key, share, recorded, bad):
     from casstereo_core.weights import read_weights
-    assert _train(tmp_path, "--stop-after", "1", "--low-noise", "0.5") == 0
-    assert "50% of the pairs at low sensor noise" in read_weights(tmp_path / "model.safetensors")[2]["recipe"]
+    assert _train(tmp_path, "--stop-after", "1", flag, share) == 0
+    assert recorded in read_weights(tmp_path / "model.safetensors")[2]["recipe"]
     assert _train(tmp_path, "--stop-after", "1", "--resume") == 2
-    assert "has low_noise=0.5, this run asks for 0.0" in capsys.readouterr().err
-    assert _train(tmp_path / "bad", "--low-noise", "1.5") == 2
+    assert f"has {key}={float(share)}, this run asks for 0.0" in capsys.readouterr().err
+    assert _train(tmp_path / "bad", flag, bad) == 2
     err = capsys.readouterr().err
-    assert "--low-noise 1.5: a share of the training pairs, between 0 and 1" in err and err.count("\n") == 1
-
-
-def test_jpeg_share_is_part_of_the_recipe_and_checked(tmp_path, capsys):
-    from casstereo_core.weights import read_weights
-    assert _train(tmp_path, "--stop-after", "1", "--jpeg", "0.3") == 0
-    assert "30% of the pairs JPEG-compressed" in read_weights(tmp_path / "model.safetensors")[2]["recipe"]
-    assert _train(tmp_path, "--stop-after", "1", "--resume") == 2
-    assert "has jpeg=0.3, this run asks for 0.0" in capsys.readouterr().err
-    assert _train(tmp_path / "bad", "--jpeg", "-0.1") == 2
-    err = capsys.readouterr().err
-    assert "--jpeg -0.1: a share of the training pairs, between 0 and 1" in err and err.count("\n") == 1
+    assert f"{flag} {bad}: a share of the training pairs, between 0 and 1" in err and err.count("\n") == 1
 
 
 def test_missing_checkpoint_on_resume(tmp_path, capsys):
