@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .data import TUNING_SEED_BASE, StereoSample, heldout_set
+from .data.heldout import jpeg_compressed
 from .estimator import StereoEstimator
 from .evaluate import SYNTHETIC_HEIGHT, SYNTHETIC_MAX_DISPARITY, SYNTHETIC_WIDTH
 from .metrics import MetricAccumulator
@@ -30,10 +31,9 @@ def tuning_pairs(count: int, max_disparity: float = SYNTHETIC_MAX_DISPARITY,
     """The first ``count`` tuning pairs, SYNTHETIC_HEIGHT x SYNTHETIC_WIDTH; with ``jpeg_quality``,
     followed by the same pairs with both views JPEG-compressed at that quality (2 x ``count``)."""
     pairs = heldout_set(count, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, max_disparity, base=TUNING_SEED_BASE)
-    if jpeg_quality is not None:
-        pairs += heldout_set(count, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, max_disparity, base=TUNING_SEED_BASE,
-                             jpeg_quality=jpeg_quality)
-    return pairs
+    if jpeg_quality is None:
+        return pairs
+    return pairs + [jpeg_compressed(pair, jpeg_quality) for pair in pairs]
 
 
 def score(estimator: StereoEstimator, pairs: list[StereoSample]) -> tuple[float, float]:

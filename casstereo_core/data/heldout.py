@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from .camera import camera_effects, jpeg_compress
@@ -22,20 +24,31 @@ def heldout_seeds(count: int = 40, base: int = HELDOUT_SEED_BASE) -> list[int]:
     return [base + i for i in range(count)]
 
 
+def check_jpeg_quality(quality: int) -> None:
+    """ValueError unless ``quality`` is a JPEG quality (1-100)."""
+    if not 1 <= quality <= 100:
+        raise ValueError(f"JPEG quality {quality}: between 1 and 100")
+
+
+def jpeg_compressed(sample: StereoSample, quality: int) -> StereoSample:
+    """A copy of ``sample`` with both views JPEG-compressed at ``quality`` (1-100); the ground
+    truth is shared."""
+    check_jpeg_quality(quality)
+    return replace(sample, left=jpeg_compress(sample.left, quality), right=jpeg_compress(sample.right, quality))
+
+
 def heldout_set(count: int = 40, height: int = 256, width: int = 512,
                 max_disparity: float = 192.0, base: int = HELDOUT_SEED_BASE,
                 jpeg_quality: int | None = None) -> list[StereoSample]:
     """Deterministic held-out pairs with realistic camera effects (no training-only augmentation);
     ``base=TUNING_SEED_BASE`` gives pairs of the same kind to choose inference settings on.
     ``jpeg_quality`` (1-100) JPEG-compresses both views of every pair last."""
-    if jpeg_quality is not None and not 1 <= jpeg_quality <= 100:
-        raise ValueError(f"JPEG quality {jpeg_quality}: between 1 and 100")
+    if jpeg_quality is not None:
+        check_jpeg_quality(jpeg_quality)
     samples = []
     for seed in heldout_seeds(count, base):
         sample = render_scene(seed, height, width, max_disparity, SceneConfig())
         sample.left, sample.right = camera_effects(sample.left, sample.right,
                                                    np.random.default_rng([seed, _CAMERA_STREAM]))
-        if jpeg_quality is not None:
-            sample.left, sample.right = jpeg_compress(sample.left, jpeg_quality), jpeg_compress(sample.right, jpeg_quality)
-        samples.append(sample)
+        samples.append(sample if jpeg_quality is None else jpeg_compressed(sample, jpeg_quality))
     return samples
