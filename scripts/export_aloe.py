@@ -40,28 +40,33 @@ def download_deb(folder: Path) -> Path:
     result = subprocess.run(["apt-get", "download", "opencv-doc"], cwd=folder, capture_output=True, text=True)
     debs = sorted(folder.glob("opencv-doc_*.deb"))
     if result.returncode != 0 or not debs:
-        raise RuntimeError(f"apt-get download opencv-doc failed: {result.stderr.strip().splitlines()[-1:]}")
+        reason = (result.stderr.strip().splitlines() or ["no package fetched"])[-1]
+        raise RuntimeError(f"apt-get download opencv-doc failed: {reason}")
     return debs[0]
 
 
 def read_members(deb: Path) -> dict[str, np.ndarray]:
     """The three images from the package's data tree, decoded (views RGB uint8, truth uint8)."""
-    tree = subprocess.run(["dpkg-deb", "--fsys-tarfile", str(deb)], capture_output=True, check=False)
-    if tree.returncode != 0:
-        raise RuntimeError(f"{deb}: not a readable .deb ({tree.stderr.decode().strip()})")
     wanted = {DATA + name: key for key, name in MEMBERS.items()}
     found: dict[str, np.ndarray] = {}
-    with tempfile.TemporaryFile() as buffer:
-        buffer.write(tree.stdout)
-        buffer.seek(0)
-        with tarfile.open(fileobj=buffer) as archive:
-            for member in archive:
-                key = wanted.get(member.name)
-                if key is None:
-                    continue
-                data = np.frombuffer(archive.extractfile(member).read(), np.uint8)
-                image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
-                found[key] = image if key == "truth" else cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    with subprocess.Popen(["dpkg-deb", "--fsys-tarfile", str(deb)], stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE) as tree:
+        try:
+            with tarfile.open(fileobj=tree.stdout, mode="r|") as archive:
+                for member in archive:
+                    key = wanted.get(member.name)
+                    if key is not None:
+                        data = np.frombuffer(archive.extractfile(member).read(), np.uint8)
+                        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+                        found[key] = image if key == "truth" else cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+        except tarfile.TarError:
+            pass  # dpkg-deb's exit status and message say why
+        tree.stdout.read()
+        status = tree.wait()
+        message = tree.stderr.read().decode(errors="replace").strip()
+    if status != 0:
+        reason = (message.splitlines() or ["dpkg-deb failed"])[-1]
+        raise RuntimeError(f"{deb}: not a readable .deb ({reason})")
     missing = sorted(set(MEMBERS) - set(found))
     if missing:
         raise RuntimeError(f"{deb}: no {', '.join(MEMBERS[k] for k in missing)} under {DATA}")
