@@ -16,7 +16,10 @@ RANSAC on the network's own disparities (``HYPOTHESES`` planes through three ran
 each scored by how many of up to ``SAMPLE`` pixels lie within ``INLIER_PX`` of it, the best
 refitted by least squares to its inliers). A segment whose plane explains at least
 ``MIN_INLIERS`` of its pixels takes the plane everywhere, clipped to the network's range there;
-any other (a curved surface, or two surfaces in one segment) keeps the network's disparity. The
+any other (a curved surface, or two surfaces in one segment) keeps the network's disparity. So
+does a segment whose disparity a quadric surface explains better than the plane, by at least
+``CURVED_MARGIN`` of its pixels (``quadric_share``): a curved surface, such as a pot's side,
+whose disparity the network has right and a plane would flatten. The
 settings were chosen on the procedural tuning pairs, as rendered and with added noise
 (``scripts/plane_fit_settings.py [--noisy]``), with the shipped ``light_cas`` and
 ``light_cas_288_candidates`` weights, never on a real pair.
@@ -36,6 +39,8 @@ INLIER_PX = 1.0
 MIN_INLIERS = 0.3
 HYPOTHESES = 256
 SAMPLE = 2000
+CURVED_MARGIN = 0.3
+QUADRIC_REFIT_PX = 2.0  # the quadric is refitted to the pixels within this of it, twice
 
 
 def grey_levels(image: np.ndarray) -> np.ndarray:
@@ -115,12 +120,33 @@ def ransac_plane(points: np.ndarray, values: np.ndarray, rng: np.random.Generato
     return refit, float((np.abs(points @ refit - values) < inlier_px).mean())
 
 
+def quadric_share(points: np.ndarray, values: np.ndarray, rng: np.random.Generator,
+                  inlier_px: float = INLIER_PX) -> float:
+    """The share of ``values`` (N) at ``points`` (N x 3: x, y, 1) within ``inlier_px`` of a
+    quadric surface (value = a u^2 + b uv + c v^2 + d u + e v + f, u and v the centred and scaled
+    x and y) fitted by least squares to up to ``SAMPLE`` of them, then refitted to those within
+    ``QUADRIC_REFIT_PX`` of it (twice, so that a minority of gross errors does not bend it)."""
+    xy = points[:, :2]
+    uv = (xy - xy.mean(axis=0)) / max(float(xy.std(axis=0).max()), 1.0)
+    u, v = uv[:, 0], uv[:, 1]
+    terms = np.stack([u * u, u * v, v * v, u, v, np.ones_like(u)], axis=1)
+    sample = rng.choice(len(values), min(SAMPLE, len(values)), replace=False)
+    keep = sample
+    for _ in range(3):
+        coefficients = np.linalg.lstsq(terms[keep], values[keep], rcond=None)[0]
+        close = np.abs(terms[sample] @ coefficients - values[sample]) < QUADRIC_REFIT_PX
+        if close.sum() < terms.shape[1]:
+            break
+        keep = sample[close]
+    return float((np.abs(terms @ coefficients - values) < inlier_px).mean())
+
+
 def fit_planes(disparity: np.ndarray, left: np.ndarray, flat_std: float = FLAT_STD, window: int = WINDOW,
-               min_inliers: float = MIN_INLIERS, noise_factor: float = NOISE_FACTOR
-               ) -> tuple[np.ndarray, np.ndarray]:
+               min_inliers: float = MIN_INLIERS, noise_factor: float = NOISE_FACTOR,
+               curved_margin: float = CURVED_MARGIN) -> tuple[np.ndarray, np.ndarray]:
     """The disparity with each flat segment of ``left`` replaced by its plane (see the module's
-    docstring; ``flat_threshold`` for ``flat_std`` and ``noise_factor``;
-    ``scripts/plane_fit_settings.py`` tries other settings). Deterministic.
+    docstring; ``flat_threshold`` for ``flat_std`` and ``noise_factor``; ``curved_margin`` inf
+    fits curved segments too; ``scripts/plane_fit_settings.py`` tries other settings). Deterministic.
 
     disparity: H x W float32 in pixels of ``left`` (NaN where unknown: left so, and not
     fitted); left: H x W or H x W x C. Returns (disparity H x W float32, fitted H x W bool).
@@ -138,8 +164,9 @@ def fit_planes(disparity: np.ndarray, left: np.ndarray, flat_std: float = FLAT_S
         rows, columns = np.divmod(segment, w)
         points = np.stack([columns, rows, np.ones_like(rows)], axis=1).astype(np.float64)
         own = values[segment].astype(np.float64)
-        plane, share = ransac_plane(points, own, np.random.default_rng(int(segment[0])))
-        if share < min_inliers:
+        rng = np.random.default_rng(int(segment[0]))
+        plane, share = ransac_plane(points, own, rng)
+        if share < min_inliers or quadric_share(points, own, rng) >= share + curved_margin:
             continue
         fitted_values[segment] = np.clip(points @ plane, own.min(), own.max())
         fitted[segment] = True

@@ -1,13 +1,14 @@
 """Score the plane fitting's settings with shipped weights, on tuning pairs.
 
     python scripts/plane_fit_settings.py [--pairs 80] [--noisy] [--presets light_cas ...]
-                                         [--settings 5,7,0.3[,2] ...]
+                                         [--settings 5,7,0.3[,2[,0.2]] ...]
 
 The pairs are of the held-out kind (512x256, camera effects) but from their own seeds
 (``TUNING_SEED_BASE``), so that choosing ``casstereo_core.plane_fit``'s settings never looks at
-the held-out set or at real pairs. Each entry is flat_std,window,min_inliers[,noise_factor]
-(grey levels, pixels, share, times the image's noise; see that module; without a noise factor,
-the module's). ``--noisy`` also scores a copy of every pair with Gaussian noise added to both
+the held-out set or at real pairs. Each entry is
+flat_std,window,min_inliers[,noise_factor[,curved_margin]] (grey levels, pixels, share, times the
+image's noise, share; see that module; a field left out is the module's; a curved margin of inf
+fits curved segments too). ``--noisy`` also scores a copy of every pair with Gaussian noise added to both
 views, its standard deviation drawn per pair from NOISY_SIGMA grey levels (a robot camera at
 high gain), in columns of its own. Each preset's network runs once per pair at the input scale
 ``casstereo eval`` uses, and each setting is applied to its output; the table gives each
@@ -35,7 +36,7 @@ CHANGED = 0.3  # points of a pair's bad-2
 NOISY_SIGMA = (1.0, 6.0)
 _NOISE_STREAM = 7
 
-Setting = tuple[float, int, float, float]
+Setting = tuple[float, int, float, float, float]
 
 
 def with_noise(pair: StereoSample) -> tuple[np.ndarray, np.ndarray]:
@@ -48,14 +49,16 @@ def with_noise(pair: StereoSample) -> tuple[np.ndarray, np.ndarray]:
 
 
 def parse_settings(texts: list[str]) -> list[Setting]:
-    """flat_std,window,min_inliers[,noise_factor] entries; ValueError on a malformed one."""
+    """flat_std,window,min_inliers[,noise_factor[,curved_margin]] entries; ValueError on a
+    malformed one."""
     settings = []
     for text in texts:
         parts = text.split(",")
-        if len(parts) not in (3, 4):
+        if len(parts) not in (3, 4, 5):
             raise ValueError(text)
-        noise = float(parts[3]) if len(parts) == 4 else plane_fit.NOISE_FACTOR
-        settings.append((float(parts[0]), int(parts[1]), float(parts[2]), noise))
+        noise = float(parts[3]) if len(parts) > 3 else plane_fit.NOISE_FACTOR
+        curved = float(parts[4]) if len(parts) > 4 else plane_fit.CURVED_MARGIN
+        settings.append((float(parts[0]), int(parts[1]), float(parts[2]), noise, curved))
     return settings
 
 
@@ -70,15 +73,17 @@ def main() -> int:
     parser.add_argument("--noisy", action="store_true", help="also score the pairs with added sensor noise")
     parser.add_argument("--presets", nargs="+", default=["light_cas", "light_cas_288_candidates"])
     parser.add_argument("--settings", nargs="+", default=DEFAULT_SETTINGS,
-                        help="flat_std,window,min_inliers[,noise_factor] each")
+                        help="flat_std,window,min_inliers[,noise_factor[,curved_margin]] each")
     args = parser.parse_args()
     try:
         settings = parse_settings(args.settings)
     except ValueError:
-        print(f"error: each --settings entry is flat_std,window,min_inliers[,noise_factor] (window an integer), "
+        print(f"error: each --settings entry is flat_std,window,min_inliers[,noise_factor[,curved_margin]] "
+              f"(window an integer), "
               f"got {args.settings}", file=sys.stderr)
         return 2
-    own = (plane_fit.FLAT_STD, plane_fit.WINDOW, plane_fit.MIN_INLIERS, plane_fit.NOISE_FACTOR)
+    own = (plane_fit.FLAT_STD, plane_fit.WINDOW, plane_fit.MIN_INLIERS, plane_fit.NOISE_FACTOR,
+           plane_fit.CURVED_MARGIN)
     kinds = ["as rendered", "noisy"] if args.noisy else ["as rendered"]
     pairs = tuning_pairs(args.pairs)
     noise = f"; noisy: both views plus noise of {NOISY_SIGMA[0]:g}-{NOISY_SIGMA[1]:g} grey levels" if args.noisy else ""
@@ -102,13 +107,13 @@ def main() -> int:
                     changed[setting][1] += int(delta > CHANGED)
         print(f"{preset}\n")
         head = " | ".join(f"{kind}: EPE | bad-2 (%)" for kind in kinds)
-        print(f"| flat_std, window, min_inliers, noise_factor | {head} | pairs better | pairs worse |")
+        print(f"| flat_std, window, min_inliers, noise_factor, curved_margin | {head} | pairs better | pairs worse |")
         print("| --- |" + " ---: | ---: |" * len(kinds) + " ---: | ---: |")
         print(f"| network alone | {' | '.join(_cell(scores[(k, None)]) for k in kinds)} | | |")
         for setting in settings:
             mark = " (module)" if setting == own else ""
             better, worse = changed[setting]
-            print(f"| {setting[0]:g},{setting[1]},{setting[2]:g},{setting[3]:g}{mark} | "
+            print(f"| {setting[0]:g},{setting[1]},{setting[2]:g},{setting[3]:g},{setting[4]:g}{mark} | "
                   f"{' | '.join(_cell(scores[(k, setting)]) for k in kinds)} | {better} | {worse} |")
         print()
     return 0

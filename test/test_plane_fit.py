@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from casstereo_core import StereoEstimator
-from casstereo_core.plane_fit import (FLAT_STD, MAX_FLAT_STD, MIN_PIXELS, NOISE_FACTOR, WINDOW, fit_planes,
-                                      flat_segments, flat_threshold, local_variance, ransac_plane)
+from casstereo_core.plane_fit import (CURVED_MARGIN, FLAT_STD, MAX_FLAT_STD, MIN_PIXELS, NOISE_FACTOR, WINDOW,
+                                      fit_planes, flat_segments, flat_threshold, local_variance, quadric_share,
+                                      ransac_plane)
 
 H, W = 96, 192
 A_ROWS, A_COLS = slice(16, 80), slice(20, 90)  # flat segment A
@@ -129,6 +130,29 @@ def test_a_segment_no_plane_explains_keeps_its_disparity():
         fit_planes(network[:, :-1], left)
 
 
+def test_a_curved_segment_the_network_has_right_keeps_its_disparity():
+    left = _scene()
+    rows, columns = np.mgrid[0:H, 0:W].astype(np.float32)
+    t = (columns - 55.0) / 35.0  # across segment A: a pot's side, 6 px nearer in its middle
+    truth = _plane(-0.03, 0.04, 50.0)
+    truth[A_ROWS, A_COLS] = (30.0 + 6.0 * (1.0 - t * t))[A_ROWS, A_COLS]
+    rng = np.random.default_rng(6)
+    network = truth + rng.normal(0, 0.2, truth.shape).astype(np.float32)
+    wandering = _inner(B_ROWS, B_COLS) & (rng.random(truth.shape) < 0.35)
+    network[wandering] += rng.uniform(3, 15, wandering.sum()).astype(np.float32)
+    a, b = _inner(A_ROWS, A_COLS), _inner(B_ROWS, B_COLS)
+    points = np.stack([columns[a], rows[a], np.ones(a.sum(), np.float32)], axis=1).astype(np.float64)
+    _, share = ransac_plane(points, network[a].astype(np.float64), np.random.default_rng(1))
+    curved = quadric_share(points, network[a].astype(np.float64), np.random.default_rng(1))
+    assert share > 0.3 and curved > 0.99 and curved >= share + CURVED_MARGIN  # a plane explains the middle
+    out, fitted = fit_planes(network, left)
+    assert np.array_equal(fitted, b)  # the planar segment still takes its plane
+    assert np.abs(out - truth)[b].max() < 0.2
+    np.testing.assert_array_equal(out[a], network[a])
+    flattened, fitted = fit_planes(network, left, curved_margin=float("inf"))
+    assert fitted[a].all() and (np.abs(flattened - truth)[a] > 2.0).mean() > 0.1
+
+
 def test_predict_applies_it_last_and_times_it():
     estimator = StereoEstimator.from_preset("light_cas")
     left = _scene()
@@ -169,7 +193,8 @@ def test_settings_script_scores_each_setting_and_marks_the_modules():
                            "--settings", "5,5,0.3", "3,9,0.9,0"], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     rows = [line.split("|")[1:-1] for line in done.stdout.splitlines() if line.startswith("| ")][2:]
-    assert [r[0].strip() for r in rows] == ["network alone", f"5,5,0.3,{NOISE_FACTOR:g} (module)", "3,9,0.9,0"]
+    assert [r[0].strip() for r in rows] == ["network alone", f"5,5,0.3,{NOISE_FACTOR:g},{CURVED_MARGIN:g} (module)",
+                                            f"3,9,0.9,0,{CURVED_MARGIN:g}"]
     network, module = ([float(v) for v in r[1:5]] for r in rows[:2])
     assert module != network and 0.0 < module[1] < 100.0 and 0.0 < module[3] < 100.0
     assert network[1] != network[3]  # the noisy copies are other images
