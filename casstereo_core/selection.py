@@ -27,10 +27,12 @@ class TuningScore:
 
 
 def tuning_pairs(count: int, max_disparity: float = SYNTHETIC_MAX_DISPARITY,
-                 jpeg_quality: int | None = None) -> list[StereoSample]:
-    """The first ``count`` tuning pairs, SYNTHETIC_HEIGHT x SYNTHETIC_WIDTH; with ``jpeg_quality``,
-    followed by the same pairs with both views JPEG-compressed at that quality (2 x ``count``)."""
-    pairs = heldout_set(count, SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH, max_disparity, base=TUNING_SEED_BASE)
+                 jpeg_quality: int | None = None,
+                 size: tuple[int, int] = (SYNTHETIC_WIDTH, SYNTHETIC_HEIGHT)) -> list[StereoSample]:
+    """The first ``count`` tuning pairs, ``size`` W x H (SYNTHETIC_WIDTH x SYNTHETIC_HEIGHT; the same
+    scenes at another size); with ``jpeg_quality``, followed by the same pairs with both views
+    JPEG-compressed at that quality (2 x ``count``)."""
+    pairs = heldout_set(count, size[1], size[0], max_disparity, base=TUNING_SEED_BASE)
     if jpeg_quality is None:
         return pairs
     return pairs + [jpeg_compressed(pair, jpeg_quality) for pair in pairs]

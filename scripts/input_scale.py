@@ -1,9 +1,10 @@
 """Score network input scales on tuning pairs rendered with smaller disparity ranges.
 
     python scripts/input_scale.py [WEIGHTS] [--pairs 40] [--ranges 64 96 128 160] [--scales 1 1.5 1.75 2]
+                                  [--size 512x256]
 
-The pairs are of the held-out kind (512x256, camera effects) but from their own seeds
-(``TUNING_SEED_BASE``), rendered with disparities up to each range, so that choosing
+The pairs are of the held-out kind (512x256 unless ``--size``, camera effects) but from their own
+seeds (``TUNING_SEED_BASE``), rendered with disparities up to each range, so that choosing
 ``casstereo_core.scaling.MAX_FILL_SCALE`` never looks at the held-out set or at real pairs.
 The network gets the range as ``max_disparity``; a scale at which the range would exceed the
 network's is skipped, and the fill scale (the network's range / the pair's) is added. The
@@ -15,6 +16,7 @@ import argparse
 import sys
 
 from casstereo_core import StereoEstimator
+from casstereo_core.bench import parse_size
 from casstereo_core.data import TUNING_SEED_BASE
 from casstereo_core.evaluate import SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH
 from casstereo_core.metrics import MetricAccumulator
@@ -30,7 +32,15 @@ def main() -> int:
     parser.add_argument("--ranges", type=float, nargs="+", default=[64.0, 96.0, 128.0, 160.0],
                         help="the pairs' max disparities, px")
     parser.add_argument("--scales", type=float, nargs="+", default=[1.0, 1.5, 1.75, 2.0])
+    parser.add_argument("--size", default=f"{SYNTHETIC_WIDTH}x{SYNTHETIC_HEIGHT}", metavar="WxH",
+                        help="render the pairs at this size (the same scenes; object sizes are fractions "
+                             "of the image)")
     args = parser.parse_args()
+    try:
+        size = parse_size(args.size)
+    except ValueError as error:
+        print(f"error: --size: {error}", file=sys.stderr)
+        return 2
     estimator = StereoEstimator.from_pretrained(weights=args.weights)
     network_range = float(estimator.preset.max_disparity)
     settings = []
@@ -38,8 +48,8 @@ def main() -> int:
         fill = network_range / top
         scales = sorted({s for s in args.scales if s <= fill} | ({fill} if fill <= 2.0 else set()))
         settings += [(top, s) for s in scales]
-    pairs = {top: tuning_pairs(args.pairs, top) for top in args.ranges}
-    print(f"tuning pairs: {args.pairs} from seed {TUNING_SEED_BASE}, {SYNTHETIC_WIDTH}x{SYNTHETIC_HEIGHT}, "
+    pairs = {top: tuning_pairs(args.pairs, top, size=size) for top in args.ranges}
+    print(f"tuning pairs: {args.pairs} from seed {TUNING_SEED_BASE}, {size[0]}x{size[1]}, "
           f"{args.weights or 'shipped weights'}\n")
     rows = []
     for top, scale in progress(settings, desc="settings", unit="setting"):

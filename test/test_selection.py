@@ -83,6 +83,14 @@ def test_jpeg_tuning_pairs_are_the_pairs_then_their_compressed_copies():
     np.testing.assert_array_equal(pool[1].disparity, plain.disparity)
 
 
+def test_tuning_pairs_at_another_size_are_the_same_scenes_rendered_larger():
+    small, large = tuning_pairs(2, 96.0), tuning_pairs(2, 96.0, size=(640, 480))
+    assert [p.seed for p in large] == [p.seed for p in small]
+    assert all(p.left.shape == (480, 640, 3) and p.disparity.shape == (480, 640) for p in large)
+    assert all(np.nanmax(p.disparity) <= 96.0 + 1e-3 for p in large)
+    assert not np.array_equal(large[0].disparity, large[1].disparity)
+
+
 def test_shipping_chosen_with_compressed_pairs_records_and_reports_them(tmp_path, capsys):
     ship = _ship_weights()
     target = _untrained(tmp_path / "target.safetensors", 4)
