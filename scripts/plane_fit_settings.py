@@ -8,8 +8,8 @@ The pairs are of the held-out kind (512x256, camera effects) but from their own 
 the held-out set or at real pairs. Each entry is
 flat_std,window,min_inliers[,noise_factor[,curved_margin]] (grey levels, pixels, share, times the
 image's noise, share; see that module; a field left out is the module's; a curved margin of inf
-fits curved segments too). ``--noisy`` also scores a copy of every pair with Gaussian noise added to both
-views, its standard deviation drawn per pair from NOISY_SIGMA grey levels (a robot camera at
+fits curved segments too). ``--noisy`` also scores a copy of every pair with Gaussian noise added
+to both views, its standard deviation drawn per pair from NOISY_SIGMA grey levels (a robot camera at
 high gain), in columns of its own. Each preset's network runs once per pair at the input scale
 ``casstereo eval`` uses, and each setting is applied to its output; the table gives each
 setting's bad-2 and EPE and how many pairs it made better or worse by more than 0.3 points of
@@ -79,8 +79,7 @@ def main() -> int:
         settings = parse_settings(args.settings)
     except ValueError:
         print(f"error: each --settings entry is flat_std,window,min_inliers[,noise_factor[,curved_margin]] "
-              f"(window an integer), "
-              f"got {args.settings}", file=sys.stderr)
+              f"(window an integer), got {args.settings}", file=sys.stderr)
         return 2
     own = (plane_fit.FLAT_STD, plane_fit.WINDOW, plane_fit.MIN_INLIERS, plane_fit.NOISE_FACTOR,
            plane_fit.CURVED_MARGIN)
