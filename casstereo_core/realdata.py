@@ -14,13 +14,15 @@ is yielded as a SkippedPair with the reason; one bad pair never stops the rest.
 
 from __future__ import annotations
 
+import shutil
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .imageio import PathLike, read_image, read_kitti_png, read_middlebury_calib, read_pfm
+from .imageio import (PathLike, read_image, read_kitti_png, read_middlebury_calib, read_pfm, write_bytes_atomic,
+                      write_pfm, write_png)
 
 MIDDLEBURY_IMAGES = ("im0.png", "im1.png")
 MIDDLEBURY_GROUND_TRUTH = ("disp0GT.pfm", "disp0.pfm")
@@ -53,6 +55,27 @@ class SkippedPair:
 
     name: str
     reason: str
+
+
+def write_middlebury_scene(scene: PathLike, left: np.ndarray, right: np.ndarray, disparity: np.ndarray) -> int:
+    """Write a Middlebury-2014 scene folder ``scene`` (im0.png, im1.png, disp0.pfm, calib.txt),
+    complete or not at all: under a temporary name beside it, renamed when done (replacing an
+    older one). left, right: H x W x 3 uint8 RGB; disparity: H x W, non-finite where unknown.
+    Returns the ndisp written: the largest known disparity plus 16, up to a multiple of 16."""
+    scene = Path(scene)
+    h, w = disparity.shape
+    truth = np.where(np.isfinite(disparity), disparity, np.inf).astype(np.float32)
+    ndisp = int(np.ceil(truth[np.isfinite(truth)].max() / 16.0 + 1) * 16)
+    partial = scene.parent / f".{scene.name}.partial"
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir(parents=True)
+    write_png(partial / MIDDLEBURY_IMAGES[0], left)
+    write_png(partial / MIDDLEBURY_IMAGES[1], right)
+    write_pfm(partial / MIDDLEBURY_GROUND_TRUTH[1], truth)
+    write_bytes_atomic(partial / MIDDLEBURY_CALIB, f"width={w}\nheight={h}\nndisp={ndisp}\n".encode())
+    shutil.rmtree(scene, ignore_errors=True)
+    partial.rename(scene)
+    return ndisp
 
 
 def detect_layout(root: PathLike) -> str:

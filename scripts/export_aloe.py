@@ -18,7 +18,6 @@ complete.
 from __future__ import annotations
 
 import argparse
-import shutil
 import subprocess
 import sys
 import tarfile
@@ -28,7 +27,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from casstereo_core.imageio import write_bytes_atomic, write_pfm, write_png
+from casstereo_core.realdata import write_middlebury_scene
 
 MEMBERS = {"left": "aloeL.jpg", "right": "aloeR.jpg", "truth": "aloeGT.png"}
 DATA = "./usr/share/doc/opencv-doc/examples/data/"
@@ -90,16 +89,7 @@ def write_scene(out: Path, name: str, images: dict[str, np.ndarray], factor: int
     views = [cv2.resize(images[k][:h * factor, :w * factor], (w, h), interpolation=cv2.INTER_AREA)
              for k in ("left", "right")]
     scene = out / name
-    partial = out / f".{name}.partial"
-    shutil.rmtree(partial, ignore_errors=True)
-    partial.mkdir(parents=True)
-    write_png(partial / "im0.png", views[0])
-    write_png(partial / "im1.png", views[1])
-    write_pfm(partial / "disp0.pfm", truth)
-    ndisp = int(np.ceil(truth[np.isfinite(truth)].max() / 16.0 + 1) * 16)
-    write_bytes_atomic(partial / "calib.txt", f"width={w}\nheight={h}\nndisp={ndisp}\n".encode())
-    shutil.rmtree(scene, ignore_errors=True)
-    partial.rename(scene)
+    ndisp = write_middlebury_scene(scene, views[0], views[1], truth)
     unknown = 100.0 * float(np.mean(~np.isfinite(truth)))
     print(f"wrote {scene} ({w}x{h}, ndisp {ndisp}, {unknown:.1f} % of the ground truth unknown)")
     return scene

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+from casstereo_core import realdata
 from casstereo_core.evaluate import (add_arguments, evaluate_pairs, rescale_pair, run,
                                      synthetic_pairs)
 from casstereo_core.imageio import read_image, write_kitti_png, write_pfm, write_png
@@ -94,6 +95,22 @@ def test_middlebury_layout_loads_good_and_names_bad_scenes(middlebury: Path) -> 
 def test_single_middlebury_scene_as_root(middlebury: Path) -> None:
     items = list(iter_pairs(middlebury / "Alpha"))
     assert len(items) == 1 and isinstance(items[0], PairRecord) and items[0].name == "Alpha"
+
+
+def test_a_written_scene_reads_back_and_replaces_an_older_one_whole(tmp_path: Path) -> None:
+    pair = textured_pair("Beta", 40, 80, 9, 2)
+    truth = pair.disparity.copy()
+    truth[3, 4] = np.inf
+    (tmp_path / "Beta").mkdir()
+    (tmp_path / "Beta" / "stale.txt").write_text("from an older export")
+    assert realdata.write_middlebury_scene(tmp_path / "Beta", pair.left, pair.right, truth) == 32  # 9+16 -> 32
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["Beta"]  # no partial folder left
+    assert sorted(p.name for p in (tmp_path / "Beta").iterdir()) == ["calib.txt", "disp0.pfm", "im0.png", "im1.png"]
+    [record] = list(iter_pairs(tmp_path))
+    np.testing.assert_array_equal(record.left, pair.left)
+    np.testing.assert_array_equal(record.right, pair.right)
+    assert np.isnan(record.disparity[3, 4]) and record.max_disparity == 32
+    assert np.array_equal(np.isfinite(record.disparity), np.isfinite(truth))
 
 
 def test_kitti_layout(kitti: Path) -> None:
