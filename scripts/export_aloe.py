@@ -57,6 +57,8 @@ def read_members(deb: Path) -> dict[str, np.ndarray]:
                     if key is not None:
                         data = np.frombuffer(archive.extractfile(member).read(), np.uint8)
                         image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+                        if image is None:
+                            raise RuntimeError(f"{deb}: {member.name} is not a readable image")
                         found[key] = image if key == "truth" else cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
         except tarfile.TarError:
             pass  # dpkg-deb's exit status and message say why

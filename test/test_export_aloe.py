@@ -69,6 +69,13 @@ def test_a_package_without_the_pair_is_a_one_line_error_and_writes_nothing(tmp_p
     assert done.returncode == 1 and "Traceback" not in done.stderr
     assert done.stderr.strip() == f"export_aloe: {deb}: no aloeR.jpg under ./usr/share/doc/opencv-doc/examples/data/"
     assert not (tmp_path / "out").exists()
+    data = tmp_path / "pkg/usr/share/doc/opencv-doc/examples/data"
+    (data / "aloeR.jpg").write_bytes(b"not an image")
+    subprocess.run(["dpkg-deb", "--root-owner-group", "--build", str(tmp_path / "pkg"), str(deb)], check=True,
+                   capture_output=True)
+    done = _run(tmp_path / "out", "--deb", deb)
+    assert done.returncode == 1 and done.stderr.strip() == (
+        f"export_aloe: {deb}: ./usr/share/doc/opencv-doc/examples/data/aloeR.jpg is not a readable image")
     broken = tmp_path / "broken.deb"
     broken.write_bytes(b"not a package")
     done = _run(tmp_path / "out", "--deb", broken)
