@@ -62,7 +62,8 @@ def read_members(deb: Path) -> dict[str, np.ndarray]:
                         found[key] = image if key == "truth" else cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
         except tarfile.TarError:
             pass  # dpkg-deb's exit status and message say why
-        tree.stdout.read()
+        while tree.stdout.read(1 << 20):  # the rest of the tree, so that dpkg-deb ends normally
+            pass
         status = tree.wait()
         message = tree.stderr.read().decode(errors="replace").strip()
     if status != 0:
@@ -84,7 +85,7 @@ def reduce_truth(truth: np.ndarray, factor: int) -> np.ndarray:
     return np.where(known & (span <= EDGE_SPAN), mean, np.inf).astype(np.float32)
 
 
-def write_scene(out: Path, name: str, images: dict[str, np.ndarray], factor: int) -> Path:
+def write_scene(out: Path, name: str, images: dict[str, np.ndarray], factor: int) -> None:
     """Write OUT/NAME/{im0.png, im1.png, disp0.pfm, calib.txt}, complete or not at all."""
     truth = reduce_truth(images["truth"], factor)
     h, w = truth.shape
@@ -94,7 +95,6 @@ def write_scene(out: Path, name: str, images: dict[str, np.ndarray], factor: int
     ndisp = write_middlebury_scene(scene, views[0], views[1], truth)
     unknown = 100.0 * float(np.mean(~np.isfinite(truth)))
     print(f"wrote {scene} ({w}x{h}, ndisp {ndisp}, {unknown:.1f} % of the ground truth unknown)")
-    return scene
 
 
 def main(argv: list[str] | None = None) -> int:
