@@ -117,12 +117,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="camera effects and training augmentations (--no-augment: clean views, "
                              "a first curriculum phase)")
     parser.add_argument("--scenes", default="full",
-                        choices=["simple", "full", "lattices", "clutter", "detailed", "mixed"],
+                        choices=["simple", "full", "lattices", "clutter", "detailed", "mixed", "foliage"],
                         help="scene generator level (simple: a first curriculum phase; lattices: "
                              "full with a fifth of the non-bar objects see-through lattices; clutter: "
                              "more and smaller objects, a tenth of them lattices; detailed: full with "
                              "photo and noise textures never magnified past a pixel; mixed: full and "
-                             "detailed scenes in turn)")
+                             "detailed scenes in turn; foliage: detailed with a tenth of the non-bar "
+                             "objects plants of many narrow leaves at their own depths)")
     parser.add_argument("--low-noise", type=float, default=0.0,
                         help="share of training pairs with a quarter of the sensor noise (a well-lit, "
                              "low-gain camera, like the DSLR-made Middlebury scenes; 0: all at the "

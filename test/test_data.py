@@ -13,7 +13,7 @@ from casstereo_core.data import (
     render_pair,
 )
 from casstereo_core.data.camera import JPEG_QUALITY, camera_effects, jpeg_compress, training_effects
-from casstereo_core.data.scenes import make_layer, render_layers
+from casstereo_core.data.scenes import build_layers, make_layer, render_layers
 from casstereo_core.data.textures import FORBIDDEN_PHOTOS, PHOTO_NAMES, photo_bank, random_texture
 
 H, W, MAX_D = 96, 192, 48.0
@@ -77,6 +77,7 @@ def test_shapes_dtypes_and_disparity_range(height: int, width: int, max_disparit
     (SceneConfig(p_room=1.0, p_near_background=1.0), 40, 80, 1000.0),
     (SceneConfig(p_thin=1.0), 8, 300, 100.0),
     (SceneConfig(p_thin=0.0, p_lattice=1.0), 48, 96, 48.0),
+    (SceneConfig(p_thin=0.0, p_foliage=1.0), 48, 96, 48.0),
 ])
 def test_extreme_configs_leave_no_holes(config: SceneConfig, height: int, width: int, max_disparity: float) -> None:
     for seed in range(10):
@@ -129,6 +130,37 @@ def test_lattices_show_the_scene_behind_between_their_bars() -> None:
     assert jumps["lattice"] > 4 * jumps["solid"], jumps
     # the views agree on the bars as on solid surfaces (the backgrounds' textures set the level)
     assert errors["lattice"] < 1.5 * errors["solid"] + 0.5, errors
+
+
+def test_plants_are_leaves_at_their_own_depths_with_the_scene_between_them() -> None:
+    one = dict(object_count=(1, 1), object_size=(0.6, 0.8), p_room=0.0, p_thin=0.0, p_textureless=0.0)
+    plant, solid = SceneConfig(p_foliage=1.0, **one), SceneConfig(**one)
+    h, w = 128, 256
+    jumps, errors = {}, {}
+    for name, config in (("plant", plant), ("solid", solid)):
+        counts, colour = [], []
+        for seed in range(16):
+            s = render_pair(seed, h, w, MAX_D, config=config, augment=False)
+            counts.append((np.abs(np.diff(s.disparity, axis=1)) > 1.0).sum() / h)
+            core = cv2.erode((~s.occlusion).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+            colour.append(_colour_error(s)[core].mean())
+        jumps[name], errors[name] = np.mean(counts), np.mean(colour)
+    assert jumps["plant"] > 2 * jumps["solid"], jumps
+    assert errors["plant"] < 1.5 * errors["solid"] + 0.5, errors
+    for seed in range(8):  # the background plane, then 6-40 leaves at spread depths
+        leaves = build_layers(np.random.default_rng(seed), plant, h, w, MAX_D)[1:]
+        assert 6 <= len(leaves) <= 40
+        depths = [float(np.median(leaf.disparity)) for leaf in leaves]
+        assert np.ptp(depths) > 0.01 * max(depths), depths
+
+
+def test_foliage_scenes_are_detailed_scenes_with_plants() -> None:
+    from casstereo_core.data import SCENE_SETS
+    foliage, detailed = SCENE_SETS["foliage"], SCENE_SETS["detailed"]
+    assert foliage.p_foliage > 0.0 and foliage.texture_scales == detailed.texture_scales
+    plain = render_pair(3, 64, 128, MAX_D, config=SCENE_SETS["full"], augment=False)
+    unset = render_pair(3, 64, 128, MAX_D, config=SceneConfig(p_foliage=0.0), augment=False)
+    assert np.array_equal(plain.left, unset.left)  # no plants: the random stream is unchanged
 
 
 def test_right_view_matches_left_at_visible_pixels_only(clean_samples: list[StereoSample]) -> None:

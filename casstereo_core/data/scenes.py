@@ -12,7 +12,7 @@ bumps), so occlusions and half-occlusions are exact in both views.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import cv2
 import numpy as np
@@ -30,6 +30,7 @@ _MAX_BUMP_SLOPE_X = 0.25  # bump part of curved layers, keeps fixed-point iterat
 _BUMP_ITERATIONS = 6
 _OCCLUSION_TOLERANCE = 1.0  # px of disparity by which an occluder must be closer
 _P_FLAT_THIN = 0.6  # wires and poles are mostly plain coloured
+_P_FLAT_LEAF = 0.3  # a plant's one texture is plain coloured this often
 
 
 @dataclass
@@ -44,6 +45,8 @@ class SceneConfig:
         surface, a shape with holes.
     p_lattice: per-object chance of a lattice (a grille, fence, shelf frame, chair back or
         spoked wheel): one surface of many bars with the scene behind seen between them.
+    p_foliage: per-object chance of a plant: many narrow leaves, each at its own depth, with
+        the scene behind seen between them.
     p_textureless: per-layer chance of a flat, textureless surface (walls get 2.5x).
     p_small_range / p_beyond_range: chances that the scene's maximum disparity is drawn
         from small_range or from (1, beyond_factor) (fractions of max_disparity) instead of
@@ -60,6 +63,7 @@ class SceneConfig:
     p_curved: float = 0.25
     p_holes: float = 0.2
     p_lattice: float = 0.0
+    p_foliage: float = 0.0
     p_textureless: float = 0.12
     p_small_range: float = 0.15
     p_beyond_range: float = 0.05
@@ -114,8 +118,10 @@ class SceneMix:
 # merges foreground and background; "clutter": up to 48 objects down to 3 % of the image's
 # side (the shelves, tools and boxes of indoor scenes; nearly twice the depth edges of "full"),
 # a tenth of them lattices; "detailed": the full generator with textures never magnified past
-# a pixel; "mixed": "full" and "detailed" scenes in turn, by seed. All but "full" are training
-# only: the held-out set stays "full".
+# a pixel; "mixed": "full" and "detailed" scenes in turn, by seed; "foliage": "detailed" with a
+# tenth of the objects other than thin bars plants, whose leaves are a few 1/8 cells wide, as
+# the leaves, spokes and cables of real indoor scenes are. All but "full" are training only:
+# the held-out set stays "full".
 _DETAILED = SceneConfig(texture_scales=TextureScales(photo_zoom_log2=(-3.0, 0.0), noise_cell_log2=(0.0, 3.0)))
 SCENE_SETS: dict[str, SceneConfig | SceneMix] = {
     "simple": SceneConfig(object_count=(2, 8), p_room=0.2, p_thin=0.05, p_holes=0.05, p_textureless=0.03,
@@ -125,6 +131,7 @@ SCENE_SETS: dict[str, SceneConfig | SceneMix] = {
     "clutter": SceneConfig(object_count=(16, 48), object_size=(0.03, 0.8), p_lattice=0.1),
     "detailed": _DETAILED,
     "mixed": SceneMix((SceneConfig(), _DETAILED)),
+    "foliage": replace(_DETAILED, p_foliage=0.1),
 }
 
 
@@ -517,6 +524,55 @@ def _lattice_layer(rng: np.random.Generator, config: SceneConfig, background: li
     return make_layer(x0, y0, field, texture, plane, None, d_c, float(rng.random()))
 
 
+def _leaf_outline(rng: np.random.Generator, start: np.ndarray, direction: np.ndarray, length: float,
+                  width: float) -> np.ndarray:
+    """(32, 2) x/y outline of a leaf: a lens from ``start`` along ``direction``, widest before
+    its middle, its midrib bent sideways by up to about a third of its length."""
+    t = np.linspace(0.0, 1.0, 16)
+    across = np.array([-direction[1], direction[0]])
+    bend = rng.normal(0.0, 0.15) * length
+    rib = start + np.outer(t * length, direction) + np.outer(bend * t * t, across)
+    half = 0.5 * width * np.sin(np.pi * t ** 0.8)
+    return np.concatenate([rib + np.outer(half, across), (rib - np.outer(half, across))[::-1]])
+
+
+def _plant_layers(rng: np.random.Generator, config: SceneConfig, background: list[Plane],
+                  w: int, h: int, d_max: float, scale: float) -> list[Layer]:
+    """A plant: 6-40 leaves (``_leaf_outline``) fanning out from a base, each a plane sloping
+    along its length at its own depth near the plant's, so that the scene shows between them;
+    one texture spans the plant, so leaves part by depth more than by colour."""
+    lo, hi = config.object_size
+    size = min(h, w) * scale * float(np.exp(rng.uniform(np.log(max(lo, 0.2)), np.log(max(hi, 0.2)))))
+    base = np.array([rng.uniform(-0.1, 1.1) * w + rng.uniform(0, 0.5) * d_max, rng.uniform(0.2, 1.2) * h])
+    up, fan = -np.pi / 2 + rng.normal(0.0, 0.3), rng.uniform(0.4, np.pi)
+    d_c = _object_disparity(rng, background, base[0], base[1] - size / 2, w, h, d_max)
+    depth = rng.uniform(0.02, 0.15) * d_max
+    leaves = []
+    for _ in range(int(rng.integers(6, 41))):
+        angle = up + rng.uniform(-fan, fan)
+        direction = np.array([np.cos(angle), np.sin(angle)])
+        length = size * rng.uniform(0.3, 0.9)
+        start = base + direction * size * rng.uniform(0.0, 0.15)
+        outline = _leaf_outline(rng, start, direction, length, max(1.5, length * rng.uniform(0.05, 0.3)))
+        rise = rng.uniform(-1.0, 1.0) * min(depth, 0.3 * length)  # disparity from base to tip
+        leaves.append((outline, start, direction * rise / length, d_c + depth * rng.uniform(-1.0, 1.0)))
+    corners = np.concatenate([outline for outline, *_ in leaves])
+    bx0, by0 = (int(v) - 1 for v in np.floor(corners.min(axis=0)))
+    bx1, by1 = (int(v) + 2 for v in np.ceil(corners.max(axis=0)))
+    texture = random_texture(rng, by1 - by0, bx1 - bx0 + 1, scale, _P_FLAT_LEAF, config.texture_scales)
+    max_a = _MAX_SLOPE_X * 2 / 3
+    layers = []
+    for outline, start, (a, b), d_leaf in leaves:
+        x0, y0 = (int(v) - 1 for v in np.floor(outline.min(axis=0)))
+        x1, y1 = (int(v) + 2 for v in np.ceil(outline.max(axis=0)))
+        field = _fill_polygon(y1 - y0, x1 - x0, outline - [x0, y0])
+        a = float(np.clip(a, -max_a, max_a))
+        plane, _ = _fit_range((a, b, d_leaf - a * start[0] - b * start[1]), None, x0, y0, y1 - y0, x1 - x0, d_max)
+        patch = np.ascontiguousarray(texture[y0 - by0:y1 - by0, x0 - bx0:x1 - bx0 + 1])
+        layers.append(make_layer(x0, y0, field, patch, plane, None, d_leaf, float(rng.random())))
+    return layers
+
+
 def _shape_layer(rng: np.random.Generator, config: SceneConfig, background: list[Plane],
                  w: int, h: int, d_max: float, scale: float) -> Layer:
     """Slanted (optionally curved) surface cut by a random shape."""
@@ -551,6 +607,8 @@ def build_layers(rng: np.random.Generator, config: SceneConfig, height: int, wid
             objects.append(_thin_layer(rng, config, background, width, height, d_max, scale))
         elif config.p_lattice and rng.random() < config.p_lattice:
             objects.append(_lattice_layer(rng, config, background, width, height, d_max, scale))
+        elif config.p_foliage and rng.random() < config.p_foliage:
+            objects.extend(_plant_layers(rng, config, background, width, height, d_max, scale))
         else:
             objects.append(_shape_layer(rng, config, background, width, height, d_max, scale))
     return layers + sorted(objects, key=lambda layer: layer.order)
