@@ -34,8 +34,8 @@ def textured_pair(name: str, height: int, width: int, disparity: int, seed: int,
                       max_disparity)
 
 
-def write_middlebury_scene(directory: Path, pair: PairRecord, ndisp: int = 32,
-                           gt_name: str = "disp0GT.pfm") -> None:
+def write_test_scene(directory: Path, pair: PairRecord, ndisp: int = 32,
+                     gt_name: str = "disp0GT.pfm") -> None:
     """Write a pair as a Middlebury 2014 scene (unknown ground truth stored as inf)."""
     directory.mkdir(parents=True)
     write_png(directory / "im0.png", pair.left)
@@ -47,13 +47,13 @@ def write_middlebury_scene(directory: Path, pair: PairRecord, ndisp: int = 32,
 @pytest.fixture
 def middlebury(tmp_path: Path) -> Path:
     root = tmp_path / "mb"
-    write_middlebury_scene(root / "Alpha", textured_pair("Alpha", 48, 96, 12, 1), ndisp=40)
-    write_middlebury_scene(root / "Beta", textured_pair("Beta", 48, 96, 20, 2), gt_name="disp0.pfm")
-    write_middlebury_scene(root / "Missing", textured_pair("Missing", 48, 96, 9, 3))
+    write_test_scene(root / "Alpha", textured_pair("Alpha", 48, 96, 12, 1), ndisp=40)
+    write_test_scene(root / "Beta", textured_pair("Beta", 48, 96, 20, 2), gt_name="disp0.pfm")
+    write_test_scene(root / "Missing", textured_pair("Missing", 48, 96, 9, 3))
     (root / "Missing" / "im1.png").unlink()
-    write_middlebury_scene(root / "Resized", textured_pair("Resized", 48, 96, 9, 4))
+    write_test_scene(root / "Resized", textured_pair("Resized", 48, 96, 9, 4))
     write_pfm(root / "Resized" / "disp0GT.pfm", np.ones((24, 48), np.float32))
-    write_middlebury_scene(root / "Corrupt", textured_pair("Corrupt", 48, 96, 9, 5))
+    write_test_scene(root / "Corrupt", textured_pair("Corrupt", 48, 96, 9, 5))
     (root / "Corrupt" / "im0.png").write_bytes(b"garbage")
     (root / "notes").mkdir()
     return root

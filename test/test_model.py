@@ -414,8 +414,8 @@ def test_candidate_choice_counts_where_the_stage_takes_a_candidate():
 
 
 def test_error_regions_script_tables_network_and_sgbm(tmp_path):
-    from test_evaluate import textured_pair, write_middlebury_scene
-    write_middlebury_scene(tmp_path / "mb" / "Alpha", textured_pair("Alpha", 64, 128, 12, 1), ndisp=40)
+    from test_evaluate import textured_pair, write_test_scene
+    write_test_scene(tmp_path / "mb" / "Alpha", textured_pair("Alpha", 64, 128, 12, 1), ndisp=40)
     script = Path(__file__).resolve().parent.parent / "scripts" / "error_regions.py"
     done = subprocess.run([sys.executable, str(script), "--pairs", "1", "--data", str(tmp_path / "mb"), "--stages"],
                           capture_output=True, text=True, timeout=300)

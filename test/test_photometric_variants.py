@@ -8,7 +8,7 @@ import numpy as np
 
 from casstereo_core.imageio import read_image, read_pfm
 from casstereo_core.realdata import iter_pairs
-from test_evaluate import textured_pair, write_middlebury_scene
+from test_evaluate import textured_pair, write_test_scene
 
 SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "photometric_variants.py"
 VARIANTS = {"gain0.7", "gamma1.4", "white_balance", "blur1", "noise4", "jpeg60"}
@@ -21,7 +21,7 @@ def _run(*args: str) -> subprocess.CompletedProcess:
 
 def test_each_variant_alters_the_views_it_names_and_keeps_the_ground_truth(tmp_path: Path):
     source = tmp_path / "mb"
-    write_middlebury_scene(source / "Alpha", textured_pair("Alpha", 48, 96, 12, 1), ndisp=40)
+    write_test_scene(source / "Alpha", textured_pair("Alpha", 48, 96, 12, 1), ndisp=40)
     left, right = read_image(source / "Alpha" / "im0.png"), read_image(source / "Alpha" / "im1.png")
     done = _run(source, tmp_path / "out", "--seed", 3)
     assert done.returncode == 0, done.stderr
@@ -50,8 +50,8 @@ def test_a_folder_without_pairs_is_one_error_line(tmp_path: Path):
 
 def test_an_unreadable_image_is_one_error_line_and_leaves_no_partial_folder(tmp_path: Path):
     source = tmp_path / "mb"
-    write_middlebury_scene(source / "Alpha", textured_pair("Alpha", 48, 96, 12, 1))
-    write_middlebury_scene(source / "Beta", textured_pair("Beta", 48, 96, 12, 2))
+    write_test_scene(source / "Alpha", textured_pair("Alpha", 48, 96, 12, 1))
+    write_test_scene(source / "Beta", textured_pair("Beta", 48, 96, 12, 2))
     (source / "Beta" / "im1.png").write_bytes(b"garbage")
     done = _run(source, tmp_path / "out")
     assert done.returncode == 2 and "Traceback" not in done.stderr
