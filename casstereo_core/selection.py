@@ -9,7 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from .data import TUNING_SEED_BASE, StereoSample, heldout_set
+from .data import TUNING_SEED_BASE, SceneConfig, StereoSample, heldout_set
+from .data.scenes import SceneMix
 from .data.heldout import jpeg_compressed
 from .estimator import StereoEstimator
 from .evaluate import SYNTHETIC_HEIGHT, SYNTHETIC_MAX_DISPARITY, SYNTHETIC_WIDTH
@@ -28,11 +29,13 @@ class TuningScore:
 
 def tuning_pairs(count: int, max_disparity: float = SYNTHETIC_MAX_DISPARITY,
                  jpeg_quality: int | None = None,
-                 size: tuple[int, int] = (SYNTHETIC_WIDTH, SYNTHETIC_HEIGHT)) -> list[StereoSample]:
+                 size: tuple[int, int] = (SYNTHETIC_WIDTH, SYNTHETIC_HEIGHT),
+                 config: SceneConfig | SceneMix | None = None) -> list[StereoSample]:
     """The first ``count`` tuning pairs, ``size`` W x H (SYNTHETIC_WIDTH x SYNTHETIC_HEIGHT; the same
-    scenes at another size); with ``jpeg_quality``, followed by the same pairs with both views
-    JPEG-compressed at that quality (2 x ``count``)."""
-    pairs = heldout_set(count, size[1], size[0], max_disparity, base=TUNING_SEED_BASE)
+    scenes at another size; ``config``: the same seeds from another scene set); with
+    ``jpeg_quality``, followed by the same pairs with both views JPEG-compressed at that quality
+    (2 x ``count``)."""
+    pairs = heldout_set(count, size[1], size[0], max_disparity, base=TUNING_SEED_BASE, config=config)
     if jpeg_quality is None:
         return pairs
     return pairs + [jpeg_compressed(pair, jpeg_quality) for pair in pairs]

@@ -305,6 +305,11 @@ def test_heldout_set_is_deterministic_and_outside_training_seeds() -> None:
         for x, y in zip(_arrays(a), _arrays(b)):
             np.testing.assert_array_equal(x, y)
     assert first[0].left.shape == (48, 96, 3)
+    full = heldout_set(2, 48, 96, 32.0, config=SceneConfig())
+    assert all(np.array_equal(a.left, b.left) for a, b in zip(first, full))
+    from casstereo_core.data import SCENE_SETS
+    plants = heldout_set(2, 48, 96, 32.0, config=SCENE_SETS["foliage"])  # same seeds, another scene set
+    assert [s.seed for s in plants] == [s.seed for s in first] and not np.array_equal(plants[0].left, first[0].left)
     with pytest.raises(ValueError, match="below the tuning and held-out seeds"):
         ProceduralStereoDataset(10, 48, 96, base_seed=TUNING_SEED_BASE - 5)
     assert len(ProceduralStereoDataset(10, 48, 96, base_seed=TUNING_SEED_BASE - 10)) == 10

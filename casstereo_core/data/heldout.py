@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 
 from .camera import camera_effects, jpeg_compress
-from .scenes import SceneConfig, StereoSample, render_scene
+from .scenes import SceneConfig, SceneMix, StereoSample, render_scene
 
 # Training draws its seeds below TUNING_SEED_BASE. The tuning pairs, from there, are what
 # inference settings, checkpoints and shipped weights are chosen on; the held-out pairs, from
@@ -39,15 +39,17 @@ def jpeg_compressed(sample: StereoSample, quality: int) -> StereoSample:
 
 def heldout_set(count: int = 40, height: int = 256, width: int = 512,
                 max_disparity: float = 192.0, base: int = HELDOUT_SEED_BASE,
-                jpeg_quality: int | None = None) -> list[StereoSample]:
+                jpeg_quality: int | None = None,
+                config: SceneConfig | SceneMix | None = None) -> list[StereoSample]:
     """Deterministic held-out pairs with realistic camera effects (no training-only augmentation);
     ``base=TUNING_SEED_BASE`` gives pairs of the same kind to choose inference settings on.
-    ``jpeg_quality`` (1-100) JPEG-compresses both views of every pair last."""
+    ``jpeg_quality`` (1-100) JPEG-compresses both views of every pair last. ``config`` renders
+    the same seeds from another scene set, for diagnostics (the held-out set is ``SceneConfig()``)."""
     if jpeg_quality is not None:
         check_jpeg_quality(jpeg_quality)
     samples = []
     for seed in heldout_seeds(count, base):
-        sample = render_scene(seed, height, width, max_disparity, SceneConfig())
+        sample = render_scene(seed, height, width, max_disparity, config or SceneConfig())
         sample.left, sample.right = camera_effects(sample.left, sample.right,
                                                    np.random.default_rng([seed, _CAMERA_STREAM]))
         samples.append(sample if jpeg_quality is None else jpeg_compressed(sample, jpeg_quality))
