@@ -10,8 +10,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .data import TUNING_SEED_BASE, SceneConfig, StereoSample, heldout_set
-from .data.scenes import SceneMix
 from .data.heldout import jpeg_compressed
+from .data.scenes import SceneMix
 from .estimator import StereoEstimator
 from .evaluate import SYNTHETIC_HEIGHT, SYNTHETIC_MAX_DISPARITY, SYNTHETIC_WIDTH
 from .metrics import MetricAccumulator

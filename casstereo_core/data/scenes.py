@@ -527,7 +527,8 @@ def _lattice_layer(rng: np.random.Generator, config: SceneConfig, background: li
 def _leaf_outline(rng: np.random.Generator, start: np.ndarray, direction: np.ndarray, length: float,
                   width: float) -> np.ndarray:
     """(32, 2) x/y outline of a leaf: a lens from ``start`` along ``direction``, widest before
-    its middle, its midrib bent sideways by up to about a third of its length."""
+    its middle, its midrib bent sideways into a parabola (the tip's offset has a standard
+    deviation of 0.15 of its length)."""
     t = np.linspace(0.0, 1.0, 16)
     across = np.array([-direction[1], direction[0]])
     bend = rng.normal(0.0, 0.15) * length
@@ -540,7 +541,8 @@ def _plant_layers(rng: np.random.Generator, config: SceneConfig, background: lis
                   w: int, h: int, d_max: float, scale: float) -> list[Layer]:
     """A plant: 6-40 leaves (``_leaf_outline``) fanning out from a base, each a plane sloping
     along its length at its own depth near the plant's, so that the scene shows between them;
-    one texture spans the plant, so leaves part by depth more than by colour."""
+    one texture spans the plant, so leaves part by depth more than by colour. A plant is at
+    least a fifth of the image's side across."""
     lo, hi = config.object_size
     size = min(h, w) * scale * float(np.exp(rng.uniform(np.log(max(lo, 0.2)), np.log(max(hi, 0.2)))))
     base = np.array([rng.uniform(-0.1, 1.1) * w + rng.uniform(0, 0.5) * d_max, rng.uniform(0.2, 1.2) * h])
