@@ -114,41 +114,35 @@ def test_clutter_scenes_have_more_depth_edges() -> None:
     assert _edge_share(SCENE_SETS["clutter"]) > 1.5 * _edge_share(SCENE_SETS["full"])
 
 
+_ONE_LARGE_OBJECT = dict(object_count=(1, 1), object_size=(0.6, 0.8), p_room=0.0, p_thin=0.0, p_textureless=0.0)
+
+
+def _steps_and_colour_error(config: SceneConfig, h: int = 128, w: int = 256) -> tuple[float, float]:
+    """Depth steps (> 1 px) per row and the views' mean colour error at visible pixels, 16 clean scenes."""
+    counts, colour = [], []
+    for seed in range(16):
+        s = render_pair(seed, h, w, MAX_D, config=config, augment=False)
+        counts.append((np.abs(np.diff(s.disparity, axis=1)) > 1.0).sum() / h)
+        core = cv2.erode((~s.occlusion).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        colour.append(_colour_error(s)[core].mean())
+    return float(np.mean(counts)), float(np.mean(colour))
+
+
 def test_lattices_show_the_scene_behind_between_their_bars() -> None:
-    one = dict(object_count=(1, 1), object_size=(0.6, 0.8), p_room=0.0, p_thin=0.0, p_textureless=0.0)
-    lattice, solid = SceneConfig(p_lattice=1.0, **one), SceneConfig(**one)
-    h, w = 128, 256
-    jumps, errors = {}, {}
-    for name, config in (("lattice", lattice), ("solid", solid)):
-        counts, colour = [], []
-        for seed in range(16):
-            s = render_pair(seed, h, w, MAX_D, config=config, augment=False)
-            counts.append((np.abs(np.diff(s.disparity, axis=1)) > 1.0).sum() / h)
-            core = cv2.erode((~s.occlusion).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-            colour.append(_colour_error(s)[core].mean())
-        jumps[name], errors[name] = np.mean(counts), np.mean(colour)  # depth steps per row
-    assert jumps["lattice"] > 4 * jumps["solid"], jumps
+    lattice = _steps_and_colour_error(SceneConfig(p_lattice=1.0, **_ONE_LARGE_OBJECT))
+    solid = _steps_and_colour_error(SceneConfig(**_ONE_LARGE_OBJECT))
+    assert lattice[0] > 4 * solid[0], (lattice, solid)
     # the views agree on the bars as on solid surfaces (the backgrounds' textures set the level)
-    assert errors["lattice"] < 1.5 * errors["solid"] + 0.5, errors
+    assert lattice[1] < 1.5 * solid[1] + 0.5, (lattice, solid)
 
 
 def test_plants_are_leaves_at_their_own_depths_with_the_scene_between_them() -> None:
-    one = dict(object_count=(1, 1), object_size=(0.6, 0.8), p_room=0.0, p_thin=0.0, p_textureless=0.0)
-    plant, solid = SceneConfig(p_foliage=1.0, **one), SceneConfig(**one)
-    h, w = 128, 256
-    jumps, errors = {}, {}
-    for name, config in (("plant", plant), ("solid", solid)):
-        counts, colour = [], []
-        for seed in range(16):
-            s = render_pair(seed, h, w, MAX_D, config=config, augment=False)
-            counts.append((np.abs(np.diff(s.disparity, axis=1)) > 1.0).sum() / h)
-            core = cv2.erode((~s.occlusion).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-            colour.append(_colour_error(s)[core].mean())
-        jumps[name], errors[name] = np.mean(counts), np.mean(colour)
-    assert jumps["plant"] > 2 * jumps["solid"], jumps
-    assert errors["plant"] < 1.5 * errors["solid"] + 0.5, errors
+    config = SceneConfig(p_foliage=1.0, **_ONE_LARGE_OBJECT)
+    plant, solid = _steps_and_colour_error(config), _steps_and_colour_error(SceneConfig(**_ONE_LARGE_OBJECT))
+    assert plant[0] > 2 * solid[0], (plant, solid)
+    assert plant[1] < 1.5 * solid[1] + 0.5, (plant, solid)
     for seed in range(8):  # the background plane, then 6-40 leaves at spread depths
-        leaves = build_layers(np.random.default_rng(seed), plant, h, w, MAX_D)[1:]
+        leaves = build_layers(np.random.default_rng(seed), config, 128, 256, MAX_D)[1:]
         assert 6 <= len(leaves) <= 40
         depths = [float(np.median(leaf.disparity)) for leaf in leaves]
         assert np.ptp(depths) > 0.01 * max(depths), depths
