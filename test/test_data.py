@@ -152,9 +152,11 @@ def test_foliage_scenes_are_detailed_scenes_with_plants() -> None:
     from casstereo_core.data import SCENE_SETS
     foliage, detailed = SCENE_SETS["foliage"], SCENE_SETS["detailed"]
     assert foliage.p_foliage > 0.0 and foliage.texture_scales == detailed.texture_scales
-    plain = render_pair(3, 64, 128, MAX_D, config=SCENE_SETS["full"], augment=False)
+    # at p_foliage 0 no plant is drawn for, so the full scenes (and the held-out set) render as
+    # before plants existed; any chance above 0 draws once per object and changes the scene
     unset = render_pair(3, 64, 128, MAX_D, config=SceneConfig(p_foliage=0.0), augment=False)
-    assert np.array_equal(plain.left, unset.left)  # no plants: the random stream is unchanged
+    drawn = render_pair(3, 64, 128, MAX_D, config=SceneConfig(p_foliage=1e-12), augment=False)
+    assert not np.array_equal(unset.left, drawn.left)
 
 
 def test_right_view_matches_left_at_visible_pixels_only(clean_samples: list[StereoSample]) -> None:

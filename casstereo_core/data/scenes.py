@@ -558,15 +558,15 @@ def _plant_layers(rng: np.random.Generator, config: SceneConfig, background: lis
         outline = _leaf_outline(rng, start, direction, length, max(1.5, length * rng.uniform(0.05, 0.3)))
         rise = rng.uniform(-1.0, 1.0) * min(depth, 0.3 * length)  # disparity from base to tip
         leaves.append((outline, start, direction * rise / length, d_c + depth * rng.uniform(-1.0, 1.0)))
-    corners = np.concatenate([outline for outline, *_ in leaves])
-    bx0, by0 = (int(v) - 1 for v in np.floor(corners.min(axis=0)))
-    bx1, by1 = (int(v) + 2 for v in np.ceil(corners.max(axis=0)))
-    texture = random_texture(rng, by1 - by0, bx1 - bx0 + 1, scale, _P_FLAT_LEAF, config.texture_scales)
+    boxes = np.array([np.concatenate([np.floor(outline.min(axis=0)) - 1, np.ceil(outline.max(axis=0)) + 2])
+                      for outline, *_ in leaves], dtype=int)  # x0, y0, x1, y1 per leaf
+    bx0, by0 = boxes[:, :2].min(axis=0)
+    bx1, by1 = boxes[:, 2:].max(axis=0)
+    texture = random_texture(rng, int(by1 - by0), int(bx1 - bx0 + 1), scale, _P_FLAT_LEAF, config.texture_scales)
     max_a = _MAX_SLOPE_X * 2 / 3
     layers = []
-    for outline, start, (a, b), d_leaf in leaves:
-        x0, y0 = (int(v) - 1 for v in np.floor(outline.min(axis=0)))
-        x1, y1 = (int(v) + 2 for v in np.ceil(outline.max(axis=0)))
+    for (outline, start, (a, b), d_leaf), box in zip(leaves, boxes):
+        x0, y0, x1, y1 = (int(v) for v in box)
         field = _fill_polygon(y1 - y0, x1 - x0, outline - [x0, y0])
         a = float(np.clip(a, -max_a, max_a))
         plane, _ = _fit_range((a, b, d_leaf - a * start[0] - b * start[1]), None, x0, y0, y1 - y0, x1 - x0, d_max)
