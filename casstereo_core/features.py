@@ -191,6 +191,8 @@ class FeaturePyramid(nn.Module):
 
     strides: the stages' strides, coarse to fine (non-increasing); channels: each stage's
     correlation feature width; concat_channels: each stage's concatenation width (0: none).
+    The top-down path starts at the backbone's coarsest level: where that is coarser than
+    the first stage, it feeds the first stage's features as a coarser stage's would.
     """
 
     def __init__(self, backbone: nn.Module, strides: list[int], channels: list[int],
@@ -202,9 +204,14 @@ class FeaturePyramid(nn.Module):
         self.normalize = Normalize()
         self.backbone = backbone
         self.strides = strides
+        coarsest = max(backbone.channels)
+        self.context_stride = coarsest if coarsest > strides[0] else None
         levels = []
         for k, (s, c) in enumerate(zip(strides, channels)):
-            coarser = None if k == 0 else channels[k - 1]
+            if k > 0:
+                coarser = channels[k - 1]
+            else:
+                coarser = None if self.context_stride is None else backbone.channels[coarsest]
             levels.append(StageFeatures(backbone.channels[s], coarser, c))
         self.levels = nn.ModuleList(levels)
         self.concat_heads = nn.ModuleList(
@@ -215,7 +222,7 @@ class FeaturePyramid(nn.Module):
         """image: B x 3 x H x W in [0, 1]. Returns per stage (features, concat features or None)."""
         trunk = self.backbone(self.normalize(image))
         out: list[tuple[torch.Tensor, torch.Tensor | None]] = []
-        coarser = None
+        coarser = None if self.context_stride is None else trunk[self.context_stride]
         for s, level, head, cc in zip(self.strides, self.levels, self.concat_heads, self.concat_channels):
             coarser = level(trunk[s], coarser)
             out.append((coarser, head(coarser) if cc > 0 else None))
