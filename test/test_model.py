@@ -62,6 +62,31 @@ def test_inference_runs_each_views_pyramid_alone_as_the_batch_would(name):
             torch.testing.assert_close(torch.cat([lf[1], rf[1]]), concat, rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.parametrize("name", ["light_cas_fine", "light_cas", "gwcnet_cas"])
+def test_top_down_path_starts_at_the_backbones_coarsest_level(name):
+    """A first stage finer than the backbone's coarsest level takes that level top-down; one
+    at it has no such path (so the shipped weights keep their keys)."""
+    preset = load_preset(name)
+    model = build_model(preset)
+    context = preset.stages[0].stride < max(model.features.backbone.channels)
+    assert context == (name == "light_cas_fine")
+    assert (model.features.levels[0].top_down is not None) == context
+
+
+def test_light_cas_fine_first_stage_features_see_the_eighth_level():
+    torch.manual_seed(0)
+    preset = load_preset("light_cas_fine")
+    model = build_model(preset).eval()
+    m = preset.input_multiple
+    image = torch.rand(1, 3, 2 * m, 3 * m)
+    with torch.no_grad():
+        before = model.features(image)[0][0]
+        for p in model.features.backbone.layer8.parameters():
+            p.add_(0.5)
+        after = model.features(image)[0][0]
+    assert before.shape[-1] == 3 * m // 4 and (before - after).abs().max() > 1e-3
+
+
 def test_each_stage_frees_the_right_views_features_before_its_regularisation():
     import weakref
 
