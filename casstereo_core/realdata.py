@@ -61,10 +61,13 @@ def write_middlebury_scene(scene: PathLike, left: np.ndarray, right: np.ndarray,
     """Write a Middlebury-2014 scene folder ``scene`` (im0.png, im1.png, disp0.pfm, calib.txt),
     complete or not at all: under a temporary name beside it, renamed when done (replacing an
     older one). left, right: H x W x 3 uint8 RGB; disparity: H x W, non-finite where unknown.
-    Returns the ndisp written: the largest known disparity plus 16, up to a multiple of 16."""
+    Returns the ndisp written: the largest known disparity plus 16, up to a multiple of 16.
+    Raises ValueError, writing nothing, if no disparity is known."""
     scene = Path(scene)
     h, w = disparity.shape
     truth = np.where(np.isfinite(disparity), disparity, np.inf).astype(np.float32)
+    if not np.isfinite(truth).any():
+        raise ValueError(f"{scene.name}: the ground truth has no known disparity")
     ndisp = int(np.ceil(truth[np.isfinite(truth)].max() / 16.0 + 1) * 16)
     partial = scene.parent / f".{scene.name}.partial"
     shutil.rmtree(partial, ignore_errors=True)

@@ -113,6 +113,14 @@ def test_a_written_scene_reads_back_and_replaces_an_older_one_whole(tmp_path: Pa
     assert np.array_equal(np.isfinite(record.disparity), np.isfinite(truth))
 
 
+def test_a_scene_with_no_known_disparity_is_refused_and_nothing_written(tmp_path: Path) -> None:
+    pair = textured_pair("Gamma", 40, 80, 9, 2)
+    unknown = np.full(pair.disparity.shape, np.nan, np.float32)
+    with pytest.raises(ValueError, match="Gamma: the ground truth has no known disparity"):
+        realdata.write_middlebury_scene(tmp_path / "Gamma", pair.left, pair.right, unknown)
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_kitti_layout(kitti: Path) -> None:
     assert detect_layout(kitti) == "kitti"
     assert count_pairs(kitti) == 2
