@@ -21,14 +21,20 @@ import numpy as np
 from casstereo_core.imageio import write_png
 from casstereo_core.plots import line_chart
 
+REQUIRED = ("step", "epe", "bad2")
+
 
 def read_log(path: Path) -> list[dict[str, float]]:
     """The log's rows with a step, as floats (columns left empty are absent)."""
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
-    if not rows or "step" not in rows[0]:
-        raise ValueError(f"{path}: not a training log (no step column)")
-    return [{key: float(value) for key, value in row.items() if value} for row in rows]
+    missing = [column for column in REQUIRED if not rows or column not in rows[0]]
+    if missing:
+        raise ValueError(f"{path}: not a training log with rows (no {', '.join(missing)} column)")
+    try:
+        return [{key: float(value) for key, value in row.items() if key and value} for row in rows]
+    except ValueError as error:
+        raise ValueError(f"{path}: {error}") from None
 
 
 def nearest(rows: list[dict[str, float]], step: float) -> dict[str, float]:
