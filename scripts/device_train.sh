@@ -17,7 +17,7 @@
 # PRESET=light_cas_hybrid the cascade and the 1/4 stage's 3D volume filter together, the same way.
 # PRESET=light_cas_candidates the cascade and the 1/2 stage's candidate scoring together (on the
 # CPU only the scoring alone was trained, and it gained; TRAIN_ONLY=candidate_scoring does that).
-# PRESET=light_cas_fine INIT=training/light_cas_fine/phase2.safetensors SCENES=foliage trains on
+# PRESET=light_cas_fine INIT=training/light_cas_fine/phase3.safetensors SCENES=foliage trains on
 # light_cas_fine (its full-range stage at 1/4) from its CPU run's latest weights; INIT= LR=1e-3
 # WARMUP=300 from random weights (no other preset's weights fit it; training/light_cas_fine/RECIPE).
 # SCENES=lattices adds the see-through lattices to the training scenes (casstereo train --scenes;
