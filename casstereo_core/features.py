@@ -49,8 +49,11 @@ def conv_bn(cin: int, cout: int, kernel: int = 3, stride: int = 1, dilation: int
 
 def full_precision(layer: nn.Module, image: torch.Tensor) -> torch.Tensor:
     """``layer(image)`` in fp32 even under bf16 autocast. For the first convolution: its weight
-    gradient sums image values over every pixel, which bf16 rounds (the backbone's gradient
-    had cosine 0.87 to fp32's with it in bf16, 0.97 in fp32, for 3 % of a training step)."""
+    gradient sums image values over every pixel, which bf16 rounds, and the batch norm after it
+    cancels most of that sum. The whole network's gradient had cosine 0.70 to fp32's with it in
+    bf16 against over 0.85 in fp32 on one 128x256 pair (AVX2, bf16 emulated); on an AVX512-BF16
+    CPU, 0.38-0.998 in bf16 against 0.78-0.996 in fp32 over six such pairs one at a time, and
+    0.96-0.985 against 0.94-0.997 over batches of two. It costs 3 % of a training step."""
     with torch.autocast(image.device.type, enabled=False):
         return layer(image.float())
 

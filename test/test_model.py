@@ -144,11 +144,12 @@ def test_gradients_reach_every_parameter(name, precision):
 
 def test_bf16_autocast_training_step_follows_fp32():
     """Under bf16 autocast (as `casstereo train --precision bf16`) the trained network's
-    disparity stays in fp32 and close to fp32's, and the gradient points the same way."""
+    disparity stays in fp32 and close to fp32's, and the gradient of a batch points the same way."""
     from casstereo_core.data import heldout_set
-    sample = heldout_set(1, 128, 256, 192)[0]
-    left, right = (torch.from_numpy(v).permute(2, 0, 1)[None].float() / 255 for v in (sample.left, sample.right))
-    gt = torch.from_numpy(sample.disparity)[None, None]
+    samples = heldout_set(2, 128, 256, 192)
+    left, right = (torch.stack([torch.from_numpy(getattr(s, view)).permute(2, 0, 1) for s in samples]).float() / 255
+                   for view in ("left", "right"))
+    gt = torch.stack([torch.from_numpy(s.disparity)[None] for s in samples])
     est = StereoEstimator.from_pretrained()
     model, preset = est.model.train(), est.preset
     results = {}
@@ -164,9 +165,8 @@ def test_bf16_autocast_training_step_follows_fp32():
     assert d16.dtype == torch.float32 and torch.isfinite(d16).all()
     assert (d16 - d32).abs().mean() < 0.25 and abs(l16 - l32) < 0.05 * l32
     cosine = float(torch.nn.functional.cosine_similarity(g16, g32, dim=0))
-    # over 0.85 on an AVX2 EPYC (0.70 with the stem in bf16 too, see full_precision); 0.78 on an
-    # AVX512-BF16 EPYC, whose native bf16 kernels give 0.95 with the stem in bf16
-    assert cosine > 0.75
+    # 0.997 on an AVX512-BF16 EPYC; one pair alone gives 0.78-0.996 there (see full_precision)
+    assert cosine > 0.9
 
 
 def test_single_modal_regression_applies_at_inference_only():
