@@ -30,9 +30,11 @@ ViewFeatures = tuple[torch.Tensor, torch.Tensor | None]  # one view's stage feat
 class StageOutput:
     """One stage's result. Disparities in full-resolution pixels.
 
-    disparity: B x 1 x h x w at the stage's resolution; full: B x 1 x H x W;
-    probability, hypotheses, scores: B x D x h x w (scores: the last head's, -inf on planes
-    beyond the range; the distribution loss takes its log-softmax); aux_full:
+    disparity: B x 1 x h x w at the stage's resolution; full: B x 1 x H x W by the stage's
+    upsampler (at inference, for a refining stage followed by another, upsampled to the next
+    stage's grid only, all that its window centre needs, each value repeated over the pixels
+    it covers); probability, hypotheses, scores: B x D x h x w (scores: the last head's, -inf
+    on planes beyond the range; the distribution loss takes its log-softmax); aux_full:
     full-resolution disparities of the extra training heads (empty at inference); windows:
     planes of each evenly spaced window along D (``StageSpec.windows``).
     """
@@ -184,13 +186,15 @@ class CascadeStage(nn.Module):
 
     def forward(self, left: ViewFeatures, right: list[ViewFeatures], hypotheses: torch.Tensor | None,
                 max_disparity: float | torch.Tensor, all_heads: bool = False,
-                single_modal: bool = True) -> StageOutput:
+                single_modal: bool = True, next_stride: int | None = None) -> StageOutput:
         """left: the left view's features; right: a one-element list holding the right view's,
         which the stage takes out, so that they are freed once its volume is built (when nothing
         else holds them); hypotheses: see ``CostVolume``. Planes beyond ``max_disparity`` get
         no probability. single_modal: regress with the spec's ``single_modal_radius`` (else over
         all planes); a stage with candidates always regresses near its most probable plane
-        (``candidates.regression_reach``)."""
+        (``candidates.regression_reach``). next_stride: the next stage's stride; at inference
+        the stage then upsamples only to that grid, and ``full`` repeats each of its pixels
+        (see ``StageOutput``)."""
         hypotheses, volume = self.volume(left, right.pop(), hypotheses)
         features = left[0]
         spec = self.spec
@@ -211,7 +215,11 @@ class CascadeStage(nn.Module):
             results = [single_modal_soft_argmin(s, hypotheses, spec.single_modal_radius) for s in scores]
         else:
             results = [soft_argmin(s, hypotheses) for s in scores]
-        fulls = [self.upsampler(disp, features) for disp, _ in results]
+        if next_stride is None or self.training or spec.stride % next_stride:
+            fulls = [self.upsampler(disp, features) for disp, _ in results]
+        else:
+            fulls = [F.interpolate(self.upsampler(disp, features, spec.stride // next_stride),
+                                   scale_factor=next_stride, mode="nearest") for disp, _ in results]
         disparity, probability = results[-1]
         return StageOutput(disparity, fulls[-1], probability, hypotheses, fulls[:-1], scores[-1], spec.windows)
 
@@ -293,8 +301,14 @@ class CascadeStereo(nn.Module):
                     hypotheses = residual_hypotheses(center, spec.planes, spec.interval, max_disparity, spread)
                     if spec.candidates:
                         hypotheses = candidate_hypotheses(hypotheses, center, spec, max_disparity)
+                # a refining stage followed by another upsamples to the next one's grid only (see
+                # CascadeStage.forward); the first stage's pick, over the second stage's coarser
+                # pixels, made the second stage's windows a choice that rounding flips
+                refining_before_another = 0 < k < len(self.stages) - 1
+                next_stride = self.stages[k + 1].spec.stride if refining_before_another else None
                 outputs.append(stage(lf, right_views, hypotheses, max_disparity, all_heads,
-                                     single_modal=single_modal_training or not self.training))
+                                     single_modal=single_modal_training or not self.training,
+                                     next_stride=next_stride))
                 if self.refinement is not None and k == len(self.stages) - 1:
                     outputs[-1] = self.refined(outputs[-1], stage, lf[0], left, right, all_heads)
         last = outputs[-1]

@@ -22,7 +22,8 @@ class ConvexUpsampler(nn.Module):
     fits neither: it takes the neighbour whose surface (the neighbours within ``MODE_RADIUS``
     of it) carries the most weight instead (the upsampling counterpart of single-modal
     regression). ``edge_spread = None``
-    blends everywhere; training always blends.
+    blends everywhere; training always blends. Upsampled to a coarser grid (``factor``), the
+    pick weighs the neighbours by the mean weights of each of its pixels.
     """
 
     def __init__(self, in_channels: int, factor: int, hidden: int = 32) -> None:
@@ -35,22 +36,41 @@ class ConvexUpsampler(nn.Module):
             nn.Conv2d(hidden, 9 * factor * factor, 1),
         )
 
-    def forward(self, disparity: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
-        """disparity: B x 1 x h x w; features: B x C x h x w. Returns B x 1 x fh x fw."""
+    def forward(self, disparity: torch.Tensor, features: torch.Tensor, factor: int | None = None) -> torch.Tensor:
+        """disparity: B x 1 x h x w; features: B x C x h x w. Returns B x 1 x gh x gw, g =
+        ``factor`` (a divisor of the module's own, which is the default): each of those pixels
+        weighs the neighbours by the mean of the weights of the full-resolution pixels it
+        covers, so that blending gives the average of the full-resolution output over them."""
         f = self.factor
+        g = f if factor is None else factor
+        if f % g:
+            raise ValueError(f"upsampling factor {g} does not divide the upsampler's {f}")
         if f == 1:
             return disparity
         b, _, h, w = disparity.shape
         # Flat views (9 x f*f x h*w) let softmax and the weighted sum run over long
         # contiguous rows: ~25 % faster forward+backward than the 6-D view, same values.
         weights = self.mask(features).view(b, 9, f * f, h * w).softmax(dim=1)
+        if g != f:
+            weights = torch.matmul(_block_mean(f, g, weights), weights)
         padded = F.pad(disparity, (1, 1, 1, 1), mode="replicate")
         neighbours = F.unfold(padded, 3).view(b, 9, 1, h * w)
         fine = (weights * neighbours).sum(dim=1)
         if not self.training and self.edge_spread is not None:
             fine = _mode_at_edges(fine, weights, neighbours, self.edge_spread)
-        fine = fine.view(b, f, f, h, w)
-        return fine.permute(0, 3, 1, 4, 2).reshape(b, 1, h * f, w * f)
+        fine = fine.view(b, g, g, h, w)
+        return fine.permute(0, 3, 1, 4, 2).reshape(b, 1, h * g, w * g)
+
+
+def _block_mean(f: int, g: int, like: torch.Tensor) -> torch.Tensor:
+    """(g*g) x (f*f): the mean over each block of (f/g)^2 sub-pixels, sub-pixels and blocks
+    numbered row by row (a matrix product, which the exported graph runs far faster than a
+    mean over two axes of a 7-D view)."""
+    k = f // g
+    block = torch.arange(f, device=like.device) // k
+    of_subpixel = (block[:, None] * g + block[None, :]).flatten()
+    members = of_subpixel[None, :] == torch.arange(g * g, device=like.device)[:, None]
+    return members.to(like.dtype) / (k * k)
 
 
 def _mode_at_edges(blend: torch.Tensor, weights: torch.Tensor, neighbours: torch.Tensor,

@@ -42,6 +42,26 @@ def test_default_preset_at_kitti_size():
     assert out.disparity.shape == (375, 1242) and len(out.stages) == 3
 
 
+def test_inference_upsamples_a_stage_followed_by_another_to_the_next_stages_grid_only():
+    """At inference a refining stage followed by another gives as ``full`` its disparity on
+    the next stage's grid, each value repeated over the pixels it covers (all that the next
+    stage's window centre needs); the first and the last stage's, and every stage's in
+    training (for the loss), are the full-resolution upsampling."""
+    model = StereoEstimator.from_pretrained().model
+    preset = model.preset
+    left, right = (torch.from_numpy(v).permute(2, 0, 1)[None].float() / 255 for v in _pair(128, 256))
+    with torch.no_grad():
+        for train in (False, True):
+            out = model.train(train)(left, right)
+            for k, (stage, after) in enumerate(zip(out.stages, [*preset.stages[1:], None])):
+                coarse = 0 < k and after is not None and not train
+                s = after.stride if coarse else 2
+                repeated = F.interpolate(F.avg_pool2d(stage.full, s), scale_factor=s, mode="nearest")
+                assert stage.full.shape == (1, 1, 128, 256)
+                assert ((stage.full - repeated).abs().max() < 1e-4) == coarse, (train, s)
+    model.eval()
+
+
 @pytest.mark.parametrize("name", ["gwcnet_cas", "light_cas"])
 def test_inference_runs_each_views_pyramid_alone_as_the_batch_would(name):
     """In eval mode the views' features come from one pass each (so the right view's can be

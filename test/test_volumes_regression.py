@@ -1,6 +1,7 @@
 """Cost volumes, soft-argmin, confidence and convex upsampling."""
 import pytest
 import torch
+import torch.nn.functional as F
 
 from casstereo_core.regression import confidence, nearby_soft_argmin, single_modal_soft_argmin, soft_argmin
 from casstereo_core.upsampling import ConvexUpsampler
@@ -158,6 +159,27 @@ def test_mode_pick_in_edge_columns_only_equals_the_pick_everywhere():
     assert clear.float().mean() > 0.99
     assert 0.05 < (spread > EDGE_SPREAD).any(dim=1).any(dim=0).float().mean() < 0.5
     assert torch.equal(got[clear], expected[clear])
+
+
+@pytest.mark.parametrize("factor", [1, 2, 4])
+def test_convex_upsampling_to_a_coarser_grid_is_the_mean_of_the_full_resolution_blend(factor):
+    """Upsampled to a grid ``factor`` times the input's (the next stage's), blending gives the
+    full-resolution output averaged over each of that grid's pixels, in training and with the
+    pick off at inference alike; a factor that does not divide the upsampler's is refused."""
+    g = torch.Generator().manual_seed(5)
+    up = ConvexUpsampler(6, 8)
+    disparity = torch.rand(2, 1, 5, 7, generator=g) * 40
+    features = torch.randn(2, 6, 5, 7, generator=g)
+    for train in (True, False):
+        up.train(train)
+        up.edge_spread = None
+        with torch.no_grad():
+            full = up(disparity, features)
+            coarse = up(disparity, features, factor)
+        assert coarse.shape == (2, 1, 5 * factor, 7 * factor)
+        assert torch.allclose(coarse, F.avg_pool2d(full, 8 // factor), atol=1e-4)
+    with pytest.raises(ValueError, match="does not divide"):
+        up(disparity, features, 3)
 
 
 def test_cosine_groups_are_unit_vectors_and_correlate_to_one_with_themselves():
