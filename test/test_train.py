@@ -337,7 +337,9 @@ def test_snapshots_keep_each_checkpoint_and_validation_scores_the_tuning_pairs(t
     for pairs, logged in ((tuning_pairs(1), True), (held_out, False)):
         epe, _ = validate(model, pairs, torch.device("cpu"))
         row = (tmp_path / "log.csv").read_text().splitlines()[-1].split(",")
-        assert (abs(float(row[-2]) - epe) < 0.002) == logged
+        # training validates its channels-last copy: other kernels, whose rounding flips a few of
+        # an untrained network's mode picks at depth edges (0.003 px EPE here); the sets differ by px
+        assert (abs(float(row[-2]) - epe) < 0.02) == logged
 
 
 def test_weight_average_starts_from_a_checkpoint_without_one(tmp_path, capsys):
