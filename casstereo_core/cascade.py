@@ -32,7 +32,7 @@ class StageOutput:
 
     disparity: B x 1 x h x w at the stage's resolution; full: B x 1 x H x W by the stage's
     upsampler (at inference, for a refining stage followed by another, upsampled to the next
-    stage's grid only, all that its window centre needs, each value repeated over the pixels
+    stage's grid only, all that the next window centre needs, each value repeated over the pixels
     it covers); probability, hypotheses, scores: B x D x h x w (scores: the last head's, -inf
     on planes beyond the range; the distribution loss takes its log-softmax); aux_full:
     full-resolution disparities of the extra training heads (empty at inference); windows:
