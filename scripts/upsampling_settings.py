@@ -7,6 +7,8 @@ The pairs are of the held-out kind (512x256, camera effects) but from their own 
 the held-out set or at real pairs. Each spread is applied at every stage (the network runs
 once per pair and setting: a stage's pick moves the next stage's window); the first row
 blends everywhere, and the module's own setting is marked. ``MODE_RADIUS`` stays at 1 px.
+Pairs are scored as the weight selection scores them (``selection.score``: their 192 px range,
+the input scale at which it fills the network's).
 """
 from __future__ import annotations
 
@@ -16,9 +18,8 @@ import sys
 from casstereo_core import StereoEstimator, upsampling
 from casstereo_core.data import TUNING_SEED_BASE
 from casstereo_core.evaluate import SYNTHETIC_HEIGHT, SYNTHETIC_WIDTH
-from casstereo_core.metrics import MetricAccumulator
 from casstereo_core.progress import progress
-from casstereo_core.selection import tuning_pairs
+from casstereo_core.selection import score, tuning_pairs
 
 
 def main() -> int:
@@ -30,20 +31,18 @@ def main() -> int:
     args = parser.parse_args()
     estimator = StereoEstimator.from_pretrained(weights=args.weights)
     pairs = tuning_pairs(args.pairs)
-    scores = {s: MetricAccumulator() for s in [None, *args.spreads]}
-    for spread, tally in progress(list(scores.items()), desc="settings", unit="setting"):
+    scores = {}
+    for spread in progress([None, *args.spreads], desc="settings", unit="setting"):
         estimator.model.set_edge_spread(spread)
-        for i, p in enumerate(pairs):
-            tally.add(f"pair {i}", estimator.predict(p.left, p.right).disparity, p.disparity)
+        scores[spread] = score(estimator, pairs)
     print(f"tuning pairs: {args.pairs} from seed {TUNING_SEED_BASE}, {SYNTHETIC_WIDTH}x{SYNTHETIC_HEIGHT}, "
           f"{args.weights or 'shipped weights'}\n")
     print("| edge spread (px) | EPE | bad-2 (%) |")
     print("| --- | ---: | ---: |")
-    for spread, tally in scores.items():
-        summary = tally.summary()
+    for spread, (epe, bad2) in scores.items():
         name = "blend everywhere" if spread is None else f"{spread:g}"
         mark = " (module)" if spread == upsampling.EDGE_SPREAD else ""
-        print(f"| {name}{mark} | {summary['epe']:.3f} | {summary['bad2']:.2f} |")
+        print(f"| {name}{mark} | {epe:.3f} | {bad2:.2f} |")
     return 0
 
 
