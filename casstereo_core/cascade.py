@@ -13,6 +13,7 @@ from .features import FeaturePyramid, LightBackbone, ResNetBackbone
 from .fused_correlation import shifted_correlation, window_taps, windowed_correlation
 from .hypotheses import (local_spread, residual_hypotheses, uniform_hypotheses, uniform_volume_planes,
                          volume_hypotheses)
+from .interpolation import along_planes, upsample_bilinear
 from .presets import Preset, StageSpec
 from .refinement import DisparityRefinement
 from .regression import confidence, nearby_soft_argmin, single_modal_soft_argmin, soft_argmin
@@ -203,10 +204,10 @@ class CascadeStage(nn.Module):
             scores = self.regularization(volume, features, all_heads)
             if self.volume_filter is not None:
                 filtered = self.volume_filter(volume)
-                scores = [s + _along_planes(filtered, s.shape[1]) for s in scores]
+                scores = [s + along_planes(filtered, s.shape[1]) for s in scores]
         else:
             scores = self.regularization(volume, all_heads)
-        scores = [_along_planes(s, d) for s in scores]
+        scores = [along_planes(s, d) for s in scores]
         beyond = hypotheses > max_disparity
         scores = [s.masked_fill(beyond, float("-inf")) for s in scores]
         if spec.candidates:
@@ -222,14 +223,6 @@ class CascadeStage(nn.Module):
                                    scale_factor=next_stride, mode="nearest") for disp, _ in results]
         disparity, probability = results[-1]
         return StageOutput(disparity, fulls[-1], probability, hypotheses, fulls[:-1], scores[-1], spec.windows)
-
-
-def _along_planes(scores: torch.Tensor, planes: int) -> torch.Tensor:
-    """Scores B x D' x h x w interpolated along D to B x planes x h x w (unchanged if D' = planes)."""
-    b, d, h, w = scores.shape
-    if d == planes:
-        return scores
-    return F.interpolate(scores.unsqueeze(1), size=(planes, h, w), mode="trilinear", align_corners=False).squeeze(1)
 
 
 class CascadeStereo(nn.Module):
@@ -314,7 +307,7 @@ class CascadeStereo(nn.Module):
         last = outputs[-1]
         radius = max(1.0, self.stages[-1].spec.interval)
         conf = confidence(last.probability, last.hypotheses, last.disparity, radius)
-        conf = F.interpolate(conf, size=left.shape[-2:], mode="bilinear", align_corners=False)
+        conf = upsample_bilinear(conf, left.shape[-1] // conf.shape[-1])
         return CascadeOutput(outputs, last.full, conf.clamp(0.0, 1.0))
 
     def view_features(self, left: torch.Tensor,

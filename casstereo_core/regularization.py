@@ -7,6 +7,7 @@ from torch import nn
 
 from .candidates import CandidateScoring
 from .features import ConvBN, conv_bn
+from .interpolation import along_planes
 
 
 PRIOR_GAIN = 10.0  # initial gain of the 2D aggregation's matching prior (cosine correlation in [-1, 1])
@@ -209,7 +210,5 @@ class CostAggregation2D(nn.Module):
             return scores
         prior = (volume if c == self.groups else volume[:, :self.groups]).mean(dim=1)
         planes = self.planes + 2 * n
-        if prior.shape[1] != planes:
-            prior = F.interpolate(prior.unsqueeze(1), size=(planes, h, w), mode="trilinear",
-                                  align_corners=False).squeeze(1)
+        prior = along_planes(prior, planes)
         return [s + self.prior_gain * prior for s in scores]
