@@ -2,9 +2,10 @@
 
 Each (method, size) runs in a fresh subprocess, so CPU peak RSS is that configuration's
 own; CUDA reports max allocated memory. Latency: warm-up runs, then the median and p95 of
-repeated runs of ``predict`` (pre-processing, network, post-processing), per section; the
-default preset's variants at 640x480 alternate frame by frame with SGBM in their process,
-which gives their latency ratio to SGBM.
+repeated runs of ``predict`` (pre-processing, network, post-processing), per section. Latency
+ratios come from frame-by-frame alternation in one process, which cancels the machine's drift
+out of them: the default preset's variants at 640x480 alternate with SGBM, and a cascade with
+its single volume (once the cascade's memory is measured), when both are benchmarked.
 A method is ``sgbm`` or ``PRESET[:VARIANT][@SCALE]``, VARIANT a backend (torch, onnxruntime,
 openvino), ``compile`` (torch.compile) or ``openvino-bf16`` (OpenVINO in bf16), SCALE the
 network's input scale (``predict``'s ``scale``, outputs stay full size); trained presets (shipped weights) also get their
@@ -96,17 +97,19 @@ def make_runner(method: str, device: str, precision: str) -> Any:
 
 
 def measure(method: str, width: int, height: int, device: str, precision: str, warmup: int,
-            repeats: int, beside_sgbm: bool = False) -> dict[str, Any]:
+            repeats: int, beside: str | None = None) -> dict[str, Any]:
     """One configuration in this process: timings (median, p95 per section) and memory
     (peak RSS, and its rise above the RSS once model and images are loaded; CUDA: max allocated).
-    ``beside_sgbm``: SGBM also runs on the frame after each run, its median total is
-    ``sgbm_ms`` (frame by frame alternation: a ratio that the machine's drift cancels out of)."""
+    ``beside``: a method timed on the same frame after each run of this one, whose median
+    total and this method's in the same alternation go into ``beside`` (a ratio that the
+    machine's drift cancels out of). SGBM runs beside the measured runs (its buffers count
+    as loaded); a network runs in extra alternating runs after the memory is read."""
     import torch
     left, right = sample_pair(width, height)
     runner = make_runner(method, device, precision)
-    sgbm = make_runner("sgbm", device, precision) if beside_sgbm else None
+    sgbm = make_runner("sgbm", device, precision) if beside == "sgbm" else None
     if sgbm is not None:
-        sgbm.predict(left, right)  # its buffers count as loaded, not as the method's
+        sgbm.predict(left, right)
     cuda = device.startswith("cuda")
     rss_loaded = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     for _ in range(warmup):
@@ -123,14 +126,30 @@ def measure(method: str, width: int, height: int, device: str, precision: str, w
     result = {"method": method, "width": width, "height": height, "device": device,
               "timings_ms": {k: {"median": float(np.median(v)), "p95": float(np.percentile(v, 95))}
                              for k, v in samples.items()}}
-    if sgbm_totals:
-        result["sgbm_ms"] = float(np.median(sgbm_totals))
     if cuda:
         result["peak_mb"] = result["inference_mb"] = torch.cuda.max_memory_allocated() / 2 ** 20
     else:
         result["peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
         result["inference_mb"] = result["peak_mb"] - rss_loaded
+    if sgbm is not None:
+        result["beside"] = {"method": "sgbm", "ms": float(np.median(sgbm_totals)),
+                            "own_ms": result["timings_ms"]["total"]["median"]}
+    elif beside is not None:
+        result["beside"] = alternate(runner, make_runner(beside, device, precision), beside, left, right,
+                                     max(repeats, 1))
     return result
+
+
+def alternate(runner: Any, other: Any, name: str, left: np.ndarray, right: np.ndarray,
+              repeats: int) -> dict[str, Any]:
+    """Median totals of ``other`` (after one warm-up run) and ``runner`` over ``repeats`` frames
+    on which they run in turn."""
+    other.predict(left, right)
+    own, theirs = [], []
+    for _ in range(repeats):
+        own.append(runner.predict(left, right).timings_ms["total"])
+        theirs.append(other.predict(left, right).timings_ms["total"])
+    return {"method": name, "ms": float(np.median(theirs)), "own_ms": float(np.median(own))}
 
 
 def accuracy(method: str, device: str, precision: str, pairs: int) -> dict[str, Any] | None:
@@ -148,10 +167,13 @@ def accuracy(method: str, device: str, precision: str, pairs: int) -> dict[str, 
     return {"epe": err_sum / max(count, 1), "bad2": 100.0 * bad / max(count, 1), "pairs": pairs}
 
 
-def beside_sgbm(method: str, size: tuple[int, int], methods: list[str]) -> bool:
-    """Whether the method's latency is taken against SGBM in its own process: the default
-    preset's variants at SGBM_BAR_SIZE, when SGBM is benchmarked too."""
-    return "sgbm" in methods and method_preset(method) == DEFAULT_PRESET and size == SGBM_BAR_SIZE
+def beside(method: str, size: tuple[int, int], methods: list[str]) -> str | None:
+    """The method whose latency this one is taken against in its own process, when both are
+    benchmarked: SGBM for the default preset's variants at SGBM_BAR_SIZE, the single volume
+    for a cascade (PAIRS)."""
+    if "sgbm" in methods and method_preset(method) == DEFAULT_PRESET and size == SGBM_BAR_SIZE:
+        return "sgbm"
+    return PAIRS.get(method) if PAIRS.get(method) in methods else None
 
 
 def method_preset(method: str) -> str:
@@ -160,16 +182,16 @@ def method_preset(method: str) -> str:
 
 
 def _run_one(kind: str, method: str, size: tuple[int, int], args: argparse.Namespace,
-             with_sgbm: bool = False) -> dict[str, Any]:
-    """``kind`` (measure | accuracy) of one method in a fresh subprocess (``with_sgbm``: SGBM
+             beside_method: str | None = None) -> dict[str, Any]:
+    """``kind`` (measure | accuracy) of one method in a fresh subprocess (``beside_method``
     alternates with it, see ``measure``); errors become an "error" entry."""
     command = [sys.executable, "-m", "casstereo_core.bench", f"--{kind}", method, f"{size[0]}x{size[1]}",
                "--device", args.device, "--precision", args.precision, "--warmup", str(args.warmup),
                "--repeats", str(args.repeats), "--accuracy-pairs", str(args.accuracy_pairs)]
     if args.threads:
         command += ["--threads", str(args.threads)]
-    if with_sgbm:
-        command.append("--beside-sgbm")
+    if beside_method:
+        command += ["--beside", beside_method]
     done = subprocess.run(command, capture_output=True, text=True)
     if done.returncode != 0:
         reason = (done.stderr.strip().splitlines() or ["no output"])[-1]
@@ -189,7 +211,9 @@ def _ratio_rows(results: list[dict[str, Any]]) -> list[str]:
     for a, b, w, h in pairs:
         r, s = index[(a, w, h)], index[(b, w, h)]
         rise = (f"{r['inference_mb'] / s['inference_mb']:.2f}" if s["inference_mb"] >= MIN_RISE_MB else "-")
-        latency = r["timings_ms"]["total"]["median"] / r.get("sgbm_ms", s["timings_ms"]["total"]["median"])
+        paired = r.get("beside", {})
+        latency = (paired["own_ms"] / paired["ms"] if paired.get("method") == b
+                   else r["timings_ms"]["total"]["median"] / s["timings_ms"]["total"]["median"])
         rows.append(f"| {a} / {b} | {w}x{h} | {rise} | {r['peak_mb'] / s['peak_mb']:.2f} | {latency:.2f} |")
     return rows
 
@@ -213,10 +237,16 @@ def to_markdown(results: list[dict[str, Any]], accuracies: dict[str, dict[str, A
     if ratios:
         lines += ["", "| ratio | size | inference memory | peak RSS | latency |", "| --- | --- | --- | --- | --- |",
                   *ratios]
-        if any("sgbm_ms" in r for r in results):
+        paired = [r["beside"] for r in results if "beside" in r]
+        with_sgbm = [p for p in paired if p["method"] == "sgbm"]
+        with_single = [p for p in paired if p["method"] != "sgbm"]
+        if with_sgbm:
             lines += ["", "Latency / SGBM: SGBM timed on the same frame after each run, in the method's process "
-                          "(median " + ", ".join(f"{r['sgbm_ms']:.0f}" for r in results if "sgbm_ms" in r)
-                      + " ms beside each method)."]
+                          "(median " + ", ".join(f"{p['ms']:.0f}" for p in with_sgbm) + " ms beside each method)."]
+        if with_single:
+            lines += ["", "Latency of a cascade / its single volume: the two alternate frame by frame in the "
+                          "cascade's process once its memory is read (medians "
+                      + ", ".join(f"{p['own_ms']:.0f} / {p['ms']:.0f}" for p in with_single) + " ms)."]
     scored = {m: a for m, a in accuracies.items() if a}
     if scored:
         pairs = next(iter(scored.values())).get("pairs", "?")
@@ -269,7 +299,7 @@ def run(args: argparse.Namespace) -> int:
     for size in sizes:
         for method in methods:
             bar.set_postfix_str(f"{method} {size[0]}x{size[1]}")
-            results.append(_run_one("measure", method, size, args, beside_sgbm(method, size, methods)))
+            results.append(_run_one("measure", method, size, args, beside(method, size, methods)))
             bar.update(1)
     for method in scored:
         bar.set_postfix_str(f"{method} accuracy")
@@ -296,7 +326,7 @@ def _one(argv: list[str]) -> int:
     group = parser.add_mutually_exclusive_group(required=True)
     group.add_argument("--measure", nargs=2, metavar=("METHOD", "WxH"))
     group.add_argument("--accuracy", nargs=2, metavar=("METHOD", "WxH"))
-    parser.add_argument("--beside-sgbm", action="store_true")
+    parser.add_argument("--beside")
     add_arguments(parser)
     args = parser.parse_args(argv)
     if args.threads:
@@ -307,7 +337,7 @@ def _one(argv: list[str]) -> int:
     if args.measure:
         width, height = parse_size(args.measure[1])
         result = measure(args.measure[0], width, height, args.device, args.precision, args.warmup, args.repeats,
-                         args.beside_sgbm)
+                         args.beside)
     else:
         result = {"method": args.accuracy[0],
                   "accuracy": accuracy(args.accuracy[0], args.device, args.precision, args.accuracy_pairs)}

@@ -40,11 +40,28 @@ def test_default_preset_is_timed_beside_sgbm_at_640x480(tmp_path, capsys):
                  "--warmup", "0", "--accuracy-pairs", "0", "--threads", "2", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     method, sgbm = json.loads((out / "bench.json").read_text())["results"]
-    assert method["sgbm_ms"] > 0 and "sgbm_ms" not in sgbm
-    ratio = method["timings_ms"]["total"]["median"] / method["sgbm_ms"]
+    assert method["beside"]["method"] == "sgbm" and method["beside"]["ms"] > 0 and "beside" not in sgbm
+    assert method["beside"]["own_ms"] == method["timings_ms"]["total"]["median"]
+    ratio = method["timings_ms"]["total"]["median"] / method["beside"]["ms"]
     assert f"| light_cas:openvino@0.25 / sgbm | 640x480 | - | " in printed
     assert printed.split("| light_cas:openvino@0.25 / sgbm | 640x480 |")[1].split("\n")[0].endswith(f" {ratio:.2f} |")
     assert "SGBM timed on the same frame after each run" in printed
+
+
+def test_a_cascade_is_timed_beside_its_single_volume_after_its_memory_is_read(tmp_path, capsys):
+    out = tmp_path / "bench"
+    assert main(["bench", "--sizes", "160x96", "--methods", "gwcnet_cas,gwcnet", "--repeats", "2",
+                 "--warmup", "0", "--accuracy-pairs", "0", "--threads", "2", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    cascade, single = json.loads((out / "bench.json").read_text())["results"]
+    paired = cascade["beside"]
+    assert paired["method"] == "gwcnet" and paired["ms"] > 0 and paired["own_ms"] > 0 and "beside" not in single
+    # the ratio is the alternation's, not the two processes' medians
+    row = printed.split("| gwcnet_cas / gwcnet | 160x96 |")[1].split("\n")[0]
+    assert row.endswith(f" {paired['own_ms'] / paired['ms']:.2f} |")
+    memory = cascade["inference_mb"] / single["inference_mb"]
+    assert row.split("|")[0].strip() == (f"{memory:.2f}" if single["inference_mb"] >= 16 else "-")
+    assert "the two alternate frame by frame in the cascade's process" in printed
 
 
 def test_bench_node_reports_overhead_beyond_predict(tmp_path, capsys, monkeypatch):
