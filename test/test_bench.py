@@ -1,7 +1,6 @@
 """`casstereo bench`: fresh-process measurements, the table with ratios, accuracy, JSON and
 the plot; `casstereo bench-node`: the real node's overhead over DDS."""
 import json
-import os
 
 import pytest
 
@@ -43,7 +42,7 @@ def test_default_preset_is_timed_beside_sgbm_at_640x480(tmp_path, capsys):
     assert method["beside"]["method"] == "sgbm" and method["beside"]["ms"] > 0 and "beside" not in sgbm
     assert method["beside"]["own_ms"] == method["timings_ms"]["total"]["median"]
     ratio = method["timings_ms"]["total"]["median"] / method["beside"]["ms"]
-    assert f"| light_cas:openvino@0.25 / sgbm | 640x480 | - | " in printed
+    assert "| light_cas:openvino@0.25 / sgbm | 640x480 | - | " in printed
     assert printed.split("| light_cas:openvino@0.25 / sgbm | 640x480 |")[1].split("\n")[0].endswith(f" {ratio:.2f} |")
     assert "SGBM timed on the same frame after each run" in printed
 
@@ -65,12 +64,11 @@ def test_a_cascade_is_timed_beside_its_single_volume_after_its_memory_is_read(tm
 
 
 def test_bench_node_reports_overhead_beyond_predict(tmp_path, capsys, monkeypatch):
-    from ros_helpers import REPO, domain_id
+    from ros_helpers import domain_id
 
     from casstereo_ros.cli import main as ros_main
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain_id()))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.setenv("AMENT_PREFIX_PATH", os.environ.get("AMENT_PREFIX_PATH", str(REPO / ".venv")))
     assert ros_main(["bench-node", "--size", "160x96", "--frames", "3", "--out", str(tmp_path)]) == 0
     table = capsys.readouterr().out
     rows = {line.split("|")[1].strip(): line for line in table.splitlines() if line.startswith("| ")}

@@ -6,7 +6,6 @@ Plumbing tests run an untrained light_cas network from an explicit weights file,
 thread, small images. The accuracy test needs the shipped weights and is skipped until
 they exist.
 """
-import os
 import signal
 import threading
 import time
@@ -21,15 +20,13 @@ from casstereo_core import StereoEstimator
 from casstereo_core.data import HELDOUT_SEED_BASE, render_pair
 from casstereo_core.weights import save_weights, shipped_weights
 from casstereo_ros.conversions import array_to_image, image_to_array
-from ros_helpers import REPO, NodeProcess, Rig, domain_id, header_at, rgb_frame, ros_env, stamp_ns
+from ros_helpers import NodeProcess, Rig, domain_id, header_at, rgb_frame, ros_env, stamp_ns
 
 SMALL, LARGE = (96, 160), (128, 256)
 FX, BASELINE, OFFSET = 100.0, 0.1, 2.0
 MAX_PIXELS = 40_000
 NODE_PARAMS = {"device": "cpu", "torch_threads": 1, "max_image_pixels": MAX_PIXELS}
 OK, WARN, ERROR = 0, 1, 2
-
-os.environ.setdefault("AMENT_PREFIX_PATH", str(REPO / ".venv"))
 
 
 def pair(seed, size=SMALL, max_disparity=32.0):
