@@ -33,12 +33,16 @@ def test_bench_writes_table_json_and_plot(tmp_path, capsys):
     assert read_image(out / "bench.png").shape[2] == 3
 
 
-def test_default_preset_is_timed_beside_sgbm_at_640x480(tmp_path, capsys):
+def timed(tmp_path, capsys, size, methods):
+    """The printed table and the JSON results of a short timing-only bench run."""
     out = tmp_path / "bench"
-    assert main(["bench", "--sizes", "640x480", "--methods", "light_cas:openvino@0.25,sgbm", "--repeats", "2",
-                 "--warmup", "0", "--accuracy-pairs", "0", "--threads", "2", "--out", str(out)]) == 0
-    printed = capsys.readouterr().out
-    method, sgbm = json.loads((out / "bench.json").read_text())["results"]
+    assert main(["bench", "--sizes", size, "--methods", methods, "--repeats", "2", "--warmup", "0",
+                 "--accuracy-pairs", "0", "--threads", "2", "--out", str(out)]) == 0
+    return capsys.readouterr().out, json.loads((out / "bench.json").read_text())["results"]
+
+
+def test_default_preset_is_timed_beside_sgbm_at_640x480(tmp_path, capsys):
+    printed, (method, sgbm) = timed(tmp_path, capsys, "640x480", "light_cas:openvino@0.25,sgbm")
     assert method["beside"]["method"] == "sgbm" and method["beside"]["ms"] > 0 and "beside" not in sgbm
     assert method["beside"]["own_ms"] == method["timings_ms"]["total"]["median"]
     ratio = method["timings_ms"]["total"]["median"] / method["beside"]["ms"]
@@ -48,11 +52,7 @@ def test_default_preset_is_timed_beside_sgbm_at_640x480(tmp_path, capsys):
 
 
 def test_a_cascade_is_timed_beside_its_single_volume_after_its_memory_is_read(tmp_path, capsys):
-    out = tmp_path / "bench"
-    assert main(["bench", "--sizes", "160x96", "--methods", "gwcnet_cas,gwcnet", "--repeats", "2",
-                 "--warmup", "0", "--accuracy-pairs", "0", "--threads", "2", "--out", str(out)]) == 0
-    printed = capsys.readouterr().out
-    cascade, single = json.loads((out / "bench.json").read_text())["results"]
+    printed, (cascade, single) = timed(tmp_path, capsys, "160x96", "gwcnet_cas,gwcnet")
     paired = cascade["beside"]
     assert paired["method"] == "gwcnet" and paired["ms"] > 0 and paired["own_ms"] > 0 and "beside" not in single
     # the ratio is the alternation's, not the two processes' medians
