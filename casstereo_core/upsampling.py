@@ -82,7 +82,7 @@ def _mode_at_edges(blend: torch.Tensor, weights: torch.Tensor, neighbours: torch
     The best-supported neighbour is found only in the coarse columns that hold an edge pixel
     (a small share of a real image), in eager PyTorch and in the exported graph alike, where
     the columns are a data-dependent shape (NonZero, Gather, ScatterElements): on the
-    motorcycle pair at 640x480 that made OpenVINO's frame 7 % faster than finding it
+    motorcycle pair at 640x480 that made OpenVINO's frame about 7 % faster than finding it
     everywhere, in fp32 and bf16."""
     w = weights.unbind(1)
     v = neighbours.transpose(1, 2).unbind(2)  # 9 x (B x 1 x N)

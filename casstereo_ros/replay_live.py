@@ -42,12 +42,15 @@ def _msg_class(msgtype: str) -> type:
 
 
 class LiveRecorder:
-    """Subscribes to the node's outputs and writes what arrives into the output bag."""
+    """Subscribes to the node's outputs and writes what arrives into the output bag, until
+    ``closed`` (set under ``lock`` once the bag is finished or discarded: a message that
+    arrives after that is dropped, not written to a closed bag)."""
 
     def __init__(self, node: Any, topics: ReplayTopics, kinds: dict[str, type], output: BagOutput,
                  bag_start_ns: int, wall_start: list[float], rate: float) -> None:
         self.output, self.bag_start_ns, self.wall_start, self.rate = output, bag_start_ns, wall_start, rate
         self.lock = threading.Lock()
+        self.closed = False
         self.last_arrival = time.monotonic()
         self.received = {t: 0 for t in kinds}
         self.disparities: dict[int, Any] = {}
@@ -58,6 +61,8 @@ class LiveRecorder:
 
     def _on_output(self, relative: str, topic: str, msg: Any) -> None:
         with self.lock:
+            if self.closed:
+                return
             self.last_arrival = time.monotonic()
             self.received[relative] += 1
             self.output.write(topic, _stamp_ns(msg), msg)
@@ -68,6 +73,8 @@ class LiveRecorder:
         if not any(s.name.startswith("casstereo") for s in msg.status) or not self.wall_start:
             return
         with self.lock:
+            if self.closed:
+                return
             elapsed = (time.monotonic() - self.wall_start[0]) * self.rate
             self.output.write(DIAGNOSTICS_TOPIC, self.bag_start_ns + int(elapsed * 1e9), msg)
 
@@ -85,6 +92,7 @@ def live_replay(args: argparse.Namespace, params: StereoParams, reader: Any, top
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)
     wall_start: list[float] = []
+    recorder: LiveRecorder | None = None
     try:
         with stop_requests() as stop:  # a signal stops playback between messages
             publishers = {c.topic: node.create_publisher(_msg_class(c.msgtype), c.topic, INPUT_QOS)
@@ -139,7 +147,11 @@ def live_replay(args: argparse.Namespace, params: StereoParams, reader: Any, top
                 if metrics.rows:
                     files["frames.csv"] = metrics.csv()
                 path = output.finish(files)
+                recorder.closed = True
     except BaseException:
+        if recorder is not None:
+            with recorder.lock:
+                recorder.closed = True
         output.discard()
         raise
     finally:

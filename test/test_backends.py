@@ -154,6 +154,21 @@ def test_a_refinement_exports_and_matches_torch(pair):
     assert np.nanmean(np.abs(unrefined - expected.disparity)) > 4 * PARITY_PX
 
 
+@pytest.mark.parametrize("backend", ["onnxruntime", "openvino"])
+def test_an_exported_graph_runs_when_no_pixel_is_on_a_depth_edge(backend, pair):
+    """The mode pick's edge columns are a data-dependent shape in the exported graph; with a
+    threshold that no pixel passes the set is empty, and the graph still runs as PyTorch does."""
+    model = StereoEstimator.from_pretrained().model
+    model.set_edge_spread(1e9)
+    expected = StereoEstimator(model, trained=True).predict(*pair).disparity
+    out = StereoEstimator(model, trained=True, backend=backend).predict(*pair).disparity
+    model.set_edge_spread(None)
+    assert np.array_equal(StereoEstimator(model, trained=True).predict(*pair).disparity, expected, equal_nan=True)
+    both = np.isfinite(out) & np.isfinite(expected)
+    assert both.mean() > 0.99
+    assert np.abs(out - expected)[both].mean() < PARITY_PX
+
+
 def _volume_filter(model):
     """Perturb light_cas_hybrid's volume filter head so that it moves the disparity; returns
     what shuts it."""

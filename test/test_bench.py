@@ -58,8 +58,8 @@ def test_a_cascade_is_timed_beside_its_single_volume_after_its_memory_is_read(tm
     # the ratio is the alternation's, not the two processes' medians
     row = printed.split("| gwcnet_cas / gwcnet | 160x96 |")[1].split("\n")[0]
     assert row.endswith(f" {paired['own_ms'] / paired['ms']:.2f} |")
-    memory = cascade["inference_mb"] / single["inference_mb"]
-    assert row.split("|")[0].strip() == (f"{memory:.2f}" if single["inference_mb"] >= 16 else "-")
+    rise = single["inference_mb"]
+    assert row.split("|")[0].strip() == (f"{cascade['inference_mb'] / rise:.2f}" if rise >= 16 else "-")
     assert "the two alternate frame by frame in the cascade's process" in printed
 
 
