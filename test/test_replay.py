@@ -240,3 +240,51 @@ def test_interrupted_live_replay_keeps_what_arrived(setup, tmp_path):
     report = json.loads((out / "summary.json").read_text())
     assert report["partial"] is True and 0 < report["frames_sent"] < frames
     assert report["pairs_processed"] == len(_read(out)["/disparity"]) > 0
+
+
+def test_live_recorder_drops_what_arrives_after_its_bag_is_closed(tmp_path):
+    """A node's output can still arrive while --live finishes its bag (on SIGINT): once the
+    recorder is closed it is dropped, not written to the closed bag (which raised in the spin
+    thread)."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from ros_helpers import domain_id
+
+    from casstereo_ros.bag_output import BagOutput, ros_type_name
+    from casstereo_ros.replay import DIAGNOSTICS_TOPIC, resolve_topics
+    from casstereo_ros.replay_live import LiveRecorder
+    output = BagOutput(tmp_path / "out", {DIAGNOSTICS_TOPIC: ros_type_name(DiagnosticArray)}, overwrite=False)
+    context = Context()
+    rclpy.init(context=context, domain_id=domain_id())
+    node = rclpy.create_node("recorder_test", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        recorder = LiveRecorder(node, resolve_topics("", False, "gt"), {}, output, 0, [time.monotonic()], 1.0)
+        publisher = node.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        status = DiagnosticArray(status=[DiagnosticStatus(name="casstereo: stereo_node")])
+
+        def publish_and_spin(seconds):
+            deadline = time.monotonic() + seconds
+            publisher.publish(status)
+            while time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.05)  # a callback's exception is raised here
+
+        for _ in range(100):
+            publish_and_spin(0.1)
+            if output.counts[DIAGNOSTICS_TOPIC]:
+                break
+        written = output.counts[DIAGNOSTICS_TOPIC]
+        assert written > 0
+        with recorder.lock:
+            output.finish({})
+            recorder.closed = True
+        publish_and_spin(1.0)
+        assert output.counts[DIAGNOSTICS_TOPIC] == written
+        assert len(_read(tmp_path / "out")[DIAGNOSTICS_TOPIC]) == written
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
