@@ -5,14 +5,17 @@ at 640x480 in bf16. Both give ``F.interpolate``'s values (``align_corners=False`
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import torch
 import torch.nn.functional as F
 
 
-def linear_weights(source: int, target: int) -> list[list[float]]:
+@lru_cache(maxsize=None)
+def linear_weights(source: int, target: int) -> tuple[tuple[float, ...], ...]:
     """target x source: the weights of ``F.interpolate(..., size=target, mode="linear",
-    align_corners=False)``, each target sample a blend of its two nearest source samples."""
+    align_corners=False)``, each target sample a blend of its two nearest source samples
+    (computed once per pair of sizes, not per frame)."""
     rows = []
     for i in range(target):
         position = max((i + 0.5) * source / target - 0.5, 0.0)
@@ -22,8 +25,8 @@ def linear_weights(source: int, target: int) -> list[list[float]]:
         row = [0.0] * source
         row[low] += 1.0 - frac
         row[high] += frac
-        rows.append(row)
-    return rows
+        rows.append(tuple(row))
+    return tuple(rows)
 
 
 def along_planes(scores: torch.Tensor, planes: int) -> torch.Tensor:
