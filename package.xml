@@ -43,6 +43,8 @@
   <exec_depend>python3-onnx-pip</exec_depend>
   <exec_depend>python3-onnxruntime-pip</exec_depend>
   <exec_depend>python3-openvino-pip</exec_depend>
+  <!-- `casstereo quantize` only (running an int8 graph needs openvino alone). -->
+  <exec_depend>python3-nncf-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

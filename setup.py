@@ -79,6 +79,8 @@ setup(
         'casstereo_core': [
             'presets/*.yaml',
             'weights/*.safetensors',
+            'weights/*.int8.xml',
+            'weights/*.int8.bin',
         ],
     },
     data_files=[
@@ -90,7 +92,8 @@ setup(
         *[(f'{SHARE}/{bag}', sorted(glob(f'{bag}/*'))) for bag in sorted(glob('bags/*'))],
     ],
     install_requires=INSTALL_REQUIRES,
-    extras_require={'test': ['pytest'], 'onnx': ['onnx', 'onnxruntime', 'openvino']},
+    extras_require={'test': ['pytest'], 'onnx': ['onnx', 'onnxruntime', 'openvino'],
+                    'quantize': ['onnx', 'openvino', 'nncf']},
     zip_safe=False,
     cmdclass={'install_data': InstallDataWithLaunchers},
     entry_points={

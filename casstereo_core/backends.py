@@ -17,7 +17,10 @@ if TYPE_CHECKING:
     import openvino
 
 BACKENDS = ("torch", "onnxruntime", "openvino")
-PRECISIONS = {"fp32": None, "fp16": torch.float16, "bf16": torch.bfloat16}
+PRECISIONS = ("fp32", "fp16", "bf16", "int8")
+AUTOCAST = {"fp32": None, "fp16": torch.float16, "bf16": torch.bfloat16}  # torch's precisions
+BACKEND_PRECISIONS = {"torch": ("fp32", "fp16", "bf16"), "onnxruntime": ("fp32",),
+                      "openvino": ("fp32", "bf16", "int8")}
 Maps = tuple[torch.Tensor, list[torch.Tensor]]
 
 
@@ -27,7 +30,7 @@ class TorchBackend:
     name = "torch"
 
     def __init__(self, model: CascadeStereo, device: torch.device, precision: str, compile: bool = False) -> None:
-        self.device, self.dtype = device, PRECISIONS[precision]
+        self.device, self.dtype = device, AUTOCAST[precision]
         self.model = torch.compile(model) if compile else model
 
     def __call__(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float | None,
@@ -84,12 +87,13 @@ class OnnxRuntimeBackend(_OnnxBackend):
 
 
 def openvino_config(threads: int, precision: str = "fp32") -> dict[str, object]:
-    """OpenVINO CPU plugin settings: `threads` threads, latency first, fp32 or bf16. Left to
-    itself the plugin picks bf16 on CPUs with AMX or AVX-512 BF16 (0.2 px mean off torch's
+    """OpenVINO CPU plugin settings: `threads` threads, latency first, fp32, bf16 or int8. Left
+    to itself the plugin picks bf16 on CPUs with AMX or AVX-512 BF16 (0.2 px mean off torch's
     output on one) and fp32 elsewhere, so fp32 is asked for explicitly; bf16 runs as fp32
-    where the CPU has no bf16 instructions."""
+    where the CPU has no bf16 instructions. int8 (a quantised graph) runs what it does not
+    quantise in fp32: in bf16 its final disparity came out 0.2-0.3 px too large on a real scene."""
     return {"INFERENCE_NUM_THREADS": threads, "PERFORMANCE_HINT": "LATENCY",
-            "INFERENCE_PRECISION_HINT": {"fp32": "f32", "bf16": "bf16"}[precision]}
+            "INFERENCE_PRECISION_HINT": {"fp32": "f32", "bf16": "bf16", "int8": "f32"}[precision]}
 
 
 def compile_openvino(model: openvino.Model, size: tuple[int, int], config: dict[str, object]) -> openvino.CompiledModel:
@@ -105,14 +109,31 @@ def compile_openvino(model: openvino.Model, size: tuple[int, int], config: dict[
 
 class OpenVinoBackend(_OnnxBackend):
     """OpenVINO's CPU plugin, compiled for the input size on its first frame of that size
-    (about a second; the last size's network is kept)."""
+    (about a second; the last size's network is kept). int8 runs the quantised graph that
+    ``casstereo quantize`` wrote beside ``weights`` instead of exporting the network."""
 
     name = "openvino"
+
+    def __init__(self, model: CascadeStereo, threads: int, precision: str = "fp32",
+                 weights: Path | None = None) -> None:
+        if precision != "int8":
+            super().__init__(model, threads, precision)
+            return
+        from .quantization import read_int8_graph
+
+        if weights is None:
+            raise ValueError("precision int8 needs trained weights and their int8 graph (casstereo quantize)")
+        self.max_disparity = float(model.preset.max_disparity)
+        self.outputs = output_names(len(model.preset.stages))
+        self._setup(read_int8_graph(weights), threads, precision)
 
     def _load(self, path: Path, threads: int, precision: str) -> None:
         import openvino
 
-        self.model = openvino.Core().read_model(str(path))
+        self._setup(openvino.Core().read_model(str(path)), threads, precision)
+
+    def _setup(self, model: openvino.Model, threads: int, precision: str) -> None:
+        self.model = model
         self.config = openvino_config(threads, precision)
         self.size: tuple[int, int] | None = None
 
@@ -127,23 +148,25 @@ class OpenVinoBackend(_OnnxBackend):
 
 
 def make_backend(name: str, model: CascadeStereo, device: torch.device, precision: str,
-                 compile: bool = False) -> TorchBackend | _OnnxBackend:
-    """The backend ``name`` for ``model`` (``compile``: torch.compile, torch only);
+                 compile: bool = False, weights: Path | None = None) -> TorchBackend | _OnnxBackend:
+    """The backend ``name`` for ``model`` (``compile``: torch.compile, torch only; ``weights``:
+    the file it was loaded from, whose int8 graph precision int8 runs);
     ValueError naming an unsupported combination."""
     if name not in BACKENDS:
         raise ValueError(f"unknown backend {name!r}; use {', '.join(BACKENDS)}")
+    allowed = BACKEND_PRECISIONS[name]
+    if precision not in allowed:
+        other = next(backend for backend, precisions in BACKEND_PRECISIONS.items() if precision in precisions)
+        raise ValueError(f"backend {name} runs {' or '.join(allowed)}; for {precision} use backend {other}")
     if name == "torch":
         return TorchBackend(model, device, precision, compile)
     if compile:
         raise ValueError(f"compile applies to backend torch, not {name}")
     if device.type != "cpu":
         raise ValueError(f"backend {name} runs on the CPU; use device cpu (or backend torch for {device})")
-    allowed = ("fp32", "bf16") if name == "openvino" else ("fp32",)
-    if precision not in allowed:
-        raise ValueError(f"backend {name} runs {' or '.join(allowed)}; use precision fp32 "
-                         f"(or backend torch for {precision})")
     try:
-        cls = OnnxRuntimeBackend if name == "onnxruntime" else OpenVinoBackend
-        return cls(model, torch.get_num_threads(), precision)
+        if name == "onnxruntime":
+            return OnnxRuntimeBackend(model, torch.get_num_threads(), precision)
+        return OpenVinoBackend(model, torch.get_num_threads(), precision, weights)
     except ImportError as exc:
         raise ValueError(f"backend {name} needs the {exc.name} package: pip install {exc.name}") from None

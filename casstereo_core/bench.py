@@ -7,7 +7,8 @@ ratios come from frame-by-frame alternation in one process, which cancels the ma
 out of them: the default preset's variants at 640x480 alternate with SGBM, and a cascade with
 its single volume (once the cascade's memory is measured), when both are benchmarked.
 A method is ``sgbm`` or ``PRESET[:VARIANT][@SCALE]``, VARIANT a backend (torch, onnxruntime,
-openvino), ``compile`` (torch.compile) or ``openvino-bf16`` (OpenVINO in bf16), SCALE the
+openvino), ``compile`` (torch.compile), ``openvino-bf16`` (OpenVINO in bf16) or ``openvino-int8``
+(the int8 graph of ``casstereo quantize``), SCALE the
 network's input scale (``predict``'s ``scale``, outputs stay full size); trained presets (shipped weights) also get their
 EPE on held-out synthetic pairs. Writes bench.md, bench.json and bench.png (memory and time
 against resolution) and prints the table with the cascade / single-volume and
@@ -40,7 +41,7 @@ PAIRS = {"gwcnet_cas": "gwcnet", "psmnet_cas": "psmnet"}
 DEFAULT_PRESET = "light_cas"
 SGBM_DISPARITIES = 128
 VARIANT_BACKENDS = {**{name: name for name in BACKENDS}, "compile": "torch",
-                    "openvino-bf16": "openvino"}  # variant -> backend
+                    "openvino-bf16": "openvino", "openvino-int8": "openvino"}  # variant -> backend
 VARIANTS = tuple(VARIANT_BACKENDS)
 POST_PROCESSING = ("propagation", "plane_fit")  # the +options of a method
 ACCURACY_SIZE = (256, 512)
@@ -85,7 +86,7 @@ def make_runner(method: str, device: str, precision: str) -> Any:
     if variant not in VARIANTS:
         raise ValueError(f"unknown variant {variant!r} in {method!r}; use one of {', '.join(VARIANTS)}")
     options = {"device": device, "compile": variant == "compile",
-               "precision": "bf16" if variant == "openvino-bf16" else precision,
+               "precision": variant.partition("-")[2] if variant.startswith("openvino-") else precision,
                "backend": VARIANT_BACKENDS[variant]}
     if shipped_weights(preset).is_file():
         estimator = StereoEstimator.from_pretrained(preset=preset, **options)

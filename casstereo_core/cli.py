@@ -1,4 +1,5 @@
-"""The `casstereo` command line: the ROS-free subcommands (infer, info, export, eval, train, bench, profile)."""
+"""The `casstereo` command line: the ROS-free subcommands (infer, info, export, quantize, eval, train,
+bench, profile)."""
 from __future__ import annotations
 
 import argparse
@@ -6,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from .backends import BACKENDS
+from .backends import BACKENDS, PRECISIONS
 from .presets import PresetError
 from .scaling import input_scale
 
@@ -19,9 +20,10 @@ def _add_model_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--weights", help="weights file (default: the shipped weights of --preset)")
     parser.add_argument("--preset", help="preset name (default: the shipped default)")
     parser.add_argument("--device", default="cpu", help="cpu, cuda or auto (default: cpu)")
-    parser.add_argument("--precision", default="fp32", choices=["fp32", "fp16", "bf16"])
+    parser.add_argument("--precision", default="fp32", choices=list(PRECISIONS),
+                        help="fp16: CUDA; int8: backend openvino, after casstereo quantize")
     parser.add_argument("--backend", default="torch", choices=list(BACKENDS),
-                        help="inference engine (onnxruntime, openvino: CPU, fp32)")
+                        help="inference engine (onnxruntime, openvino: CPU)")
 
 
 def load_estimator(args: argparse.Namespace):
@@ -91,6 +93,22 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_quantize(args: argparse.Namespace) -> int:
+    """Write the int8 OpenVINO graph of a weights file beside it (NAME.int8.xml and .bin)."""
+    from .estimator import StereoEstimator
+    from .quantization import int8_graph_path, quantize
+    try:
+        import nncf  # noqa: F401  (only this command needs it)
+    except ImportError:
+        raise CliError("casstereo quantize needs the nncf package: pip install nncf==3.4.0") from None
+    estimator = StereoEstimator.from_pretrained(weights=args.weights, preset=args.preset)
+    weights = Path(estimator.source)
+    out = quantize(estimator.model, weights, int8_graph_path(weights), args.pairs)
+    print(f"wrote {out} and {out.with_suffix('.bin').name} (int8 convolutions, {args.pairs} calibration "
+          f"pairs): run it with backend openvino, precision int8")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="casstereo", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -117,6 +135,12 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--weights", help="weights file (default: the shipped weights of --preset)")
     export.add_argument("--preset", help="preset name (default: the shipped default)")
     export.set_defaults(func=cmd_export)
+
+    quant = sub.add_parser("quantize", help="write the int8 OpenVINO graph of a weights file beside it")
+    quant.add_argument("--weights", help="weights file (default: the shipped weights of --preset)")
+    quant.add_argument("--preset", help="preset name (default: the shipped default)")
+    quant.add_argument("--pairs", type=int, default=24, help="calibration pairs (default: 24)")
+    quant.set_defaults(func=cmd_quantize)
 
     from . import bench, evaluate, profile, train
     ev = sub.add_parser("eval", help="accuracy against ground truth, beside tuned SGBM")

@@ -135,7 +135,8 @@ class StereoEstimator:
         if self.device.type == "cpu":
             keep_freed_memory()
         self.model = model.to(self.device).eval()
-        self.backend = make_backend(backend, self.model, self.device, precision, compile)
+        self.backend = make_backend(backend, self.model, self.device, precision, compile,
+                                    Path(source) if trained and source else None)
         self.trained = trained
         self.metadata = metadata or {}
         self.source = source

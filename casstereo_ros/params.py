@@ -43,7 +43,8 @@ class StereoParams:
     weights: str = _param("", "safetensors weights file; empty: the shipped weights of the preset")
     device: str = _param("auto", "inference device; auto picks CUDA when available",
                          choices=("auto", "cpu", "cuda"))
-    precision: str = _param("fp32", "inference precision (fp16 needs CUDA)", choices=tuple(PRECISIONS))
+    precision: str = _param("fp32", "inference precision (fp16: CUDA; int8: backend openvino)",
+                            choices=tuple(PRECISIONS))
     backend: str = _param("torch", "inference engine: torch, or the network exported to ONNX and run by "
                                    "onnxruntime or openvino (CPU, fp32)", choices=BACKENDS)
     max_disparity: float = _param(0.0, "disparity search range in input pixels; 0: the preset's",

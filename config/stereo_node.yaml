@@ -9,7 +9,7 @@
     preset: light_cas              # a bundled preset (another needs a weights file holding it)
     weights: ""                    # safetensors file; "": the preset's shipped weights
     device: auto                   # auto | cpu | cuda
-    precision: fp32                # fp32 | bf16 | fp16 (CUDA only)
+    precision: fp32                # fp32 | bf16 | fp16 (CUDA only) | int8 (backend openvino)
     backend: torch                 # torch | onnxruntime | openvino (CPU, fp32)
     max_disparity: 0.0             # search range in input pixels; 0: the network's whole range
     scale: 1.0                     # network input size / image size, 0 .. 2.0; outputs keep the image size; 0: max_disparity fills the range

@@ -24,6 +24,7 @@ from casstereo_core.estimator import Configured
 from casstereo_core.evaluate import (NETWORK_NAME, SGBM_NAME, default_sources, evaluate_sources,
                                      network_settings, sources_markdown, sources_summary)
 from casstereo_core.imageio import write_bytes_atomic
+from casstereo_core.quantization import int8_graph_path, quantize
 from casstereo_core.selection import TuningScore, candidate_weights, score_weights, tuning_pairs
 from casstereo_core.sgbm import SGBM
 from casstereo_core.weights import read_weights, runnable_preset, save_weights, shipped_weights
@@ -123,6 +124,10 @@ def main(argv: list[str] | None = None) -> int:
         "results": results}
     save_weights(target, tensors, preset, provenance)
     print(f"shipped {best.weights} as {target}")
+    graph = int8_graph_path(target)
+    if graph.is_file():  # an int8 graph follows the weights it was quantised from
+        quantize(StereoEstimator.from_pretrained(weights=target).model, target, graph)
+        print(f"quantised it again into {graph}")
     return 0
 
 

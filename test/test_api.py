@@ -137,8 +137,8 @@ def test_bad_arguments(raw):
         raw.predict(left, right, scale=0.3)
     with pytest.raises(ValueError, match="max_disparity 300 exceeds the preset's range 192"):
         raw.predict(left, right, max_disparity=300)
-    with pytest.raises(ValueError, match="unknown precision 'int8'"):
-        StereoEstimator.from_preset("light_cas", precision="int8")
+    with pytest.raises(ValueError, match="unknown precision 'int4'"):
+        StereoEstimator.from_preset("light_cas", precision="int4")
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")

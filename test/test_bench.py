@@ -104,6 +104,8 @@ def test_bench_variants_pick_backend_and_precision():
     from casstereo_core.bench import make_runner
     runner = make_runner("light_cas:openvino-bf16", "cpu", "fp32")
     assert runner.backend.name == "openvino" and runner.precision == "bf16"
+    runner = make_runner("light_cas:openvino-int8", "cpu", "fp32")
+    assert runner.backend.name == "openvino" and runner.precision == "int8"
     with pytest.raises(ValueError, match="unknown variant 'tensorrt' in 'light_cas:tensorrt'"):
         make_runner("light_cas:tensorrt", "cpu", "fp32")
 

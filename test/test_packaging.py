@@ -53,6 +53,7 @@ ROSDEP_KEYS = {
     'onnx': 'python3-onnx-pip',
     'onnxruntime': 'python3-onnxruntime-pip',
     'openvino': 'python3-openvino-pip',
+    'nncf': 'python3-nncf-pip',
     'pytest': 'python3-pytest',
     'rclpy': 'rclpy',
     'ament_index_python': 'ament_index_python',
@@ -80,6 +81,7 @@ PIP_FOR_KEY = {
     'python3-onnx-pip': 'onnx',
     'python3-onnxruntime-pip': 'onnxruntime',
     'python3-openvino-pip': 'openvino',
+    'python3-nncf-pip': 'nncf',
     'python3-pytest': 'pytest',
 }
 
@@ -208,7 +210,7 @@ def test_wheel_holds_ament_files_presets_and_console_script(wheel):
 
     presets = _globbed('casstereo_core/presets/*.yaml')
     assert presets, 'casstereo_core/presets/ holds no *.yaml preset'
-    for rel in presets + _globbed('casstereo_core/weights/*.safetensors'):
+    for rel in presets + _globbed('casstereo_core/weights/*.safetensors') + _globbed('casstereo_core/weights/*.int8.*'):
         assert rel in names, f'{rel} is not package data in the wheel'
 
     eps = configparser.ConfigParser(delimiters=('=',))

@@ -24,7 +24,7 @@ def test_config_file_lists_every_parameter_at_its_default():
     ({"scale": 0.05}, "scale"),
     ({"confidence_threshold": -0.1}, "confidence_threshold"),
     ({"device": "tpu"}, "device"),
-    ({"precision": "int8"}, "precision"),
+    ({"precision": "int4"}, "precision"),
     ({"depth_encoding": "mono16"}, "depth_encoding"),
     ({"image_transport": "theora"}, "image_transport"),
     ({"queue_size": 0}, "queue_size"),
