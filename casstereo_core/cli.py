@@ -3,6 +3,7 @@ bench, profile)."""
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -97,10 +98,8 @@ def cmd_quantize(args: argparse.Namespace) -> int:
     """Write the int8 OpenVINO graph of a weights file beside it (NAME.int8.xml and .bin)."""
     from .estimator import StereoEstimator
     from .quantization import int8_graph_path, quantize
-    try:
-        import nncf  # noqa: F401  (only this command needs it)
-    except ImportError:
-        raise CliError("casstereo quantize needs the nncf package: pip install nncf==3.4.0") from None
+    if importlib.util.find_spec("nncf") is None:  # only this command needs it
+        raise CliError("casstereo quantize needs the nncf package: pip install nncf==3.4.0")
     estimator = StereoEstimator.from_pretrained(weights=args.weights, preset=args.preset)
     weights = Path(estimator.source)
     out = quantize(estimator.model, weights, int8_graph_path(weights), args.pairs)
