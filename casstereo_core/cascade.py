@@ -37,7 +37,10 @@ class StageOutput:
     it covers); probability, hypotheses, scores: B x D x h x w (scores: the last head's, -inf
     on planes beyond the range; the distribution loss takes its log-softmax); aux_full:
     full-resolution disparities of the extra training heads (empty at inference); windows:
-    planes of each evenly spaced window along D (``StageSpec.windows``).
+    planes of each evenly spaced window along D (``StageSpec.windows``); at_next: B x 1 x h' x w',
+    the disparity at the next stage's grid when ``full`` repeats it (else None), which that stage
+    centres its windows on as it is (its own precision: an exported graph run in bf16 would round
+    ``full``'s repeat, an interpolation, to bf16's 0.25-1 px steps).
     """
 
     disparity: torch.Tensor
@@ -47,6 +50,7 @@ class StageOutput:
     aux_full: list[torch.Tensor]
     scores: torch.Tensor
     windows: tuple[int, ...]
+    at_next: torch.Tensor | None = None
 
 
 @dataclass
@@ -216,13 +220,16 @@ class CascadeStage(nn.Module):
             results = [single_modal_soft_argmin(s, hypotheses, spec.single_modal_radius) for s in scores]
         else:
             results = [soft_argmin(s, hypotheses) for s in scores]
+        at_next = None
         if next_stride is None or self.training or spec.stride % next_stride:
             fulls = [self.upsampler(disp, features) for disp, _ in results]
         else:
-            fulls = [F.interpolate(self.upsampler(disp, features, spec.stride // next_stride),
-                                   scale_factor=next_stride, mode="nearest") for disp, _ in results]
+            grids = [self.upsampler(disp, features, spec.stride // next_stride) for disp, _ in results]
+            fulls = [F.interpolate(grid, scale_factor=next_stride, mode="nearest") for grid in grids]
+            at_next = grids[-1]
         disparity, probability = results[-1]
-        return StageOutput(disparity, fulls[-1], probability, hypotheses, fulls[:-1], scores[-1], spec.windows)
+        return StageOutput(disparity, fulls[-1], probability, hypotheses, fulls[:-1], scores[-1], spec.windows,
+                           at_next)
 
 
 class CascadeStereo(nn.Module):
@@ -286,10 +293,14 @@ class CascadeStereo(nn.Module):
                 if k == 0:
                     hypotheses = None
                 else:
-                    previous = outputs[-1].full.detach()
+                    previous = outputs[-1]
                     if guide is not None and guide[0] == k + 1:
-                        previous = torch.where(torch.isfinite(guide[1]), guide[1], previous)
-                    center = F.avg_pool2d(previous, spec.stride)
+                        guided = torch.where(torch.isfinite(guide[1]), guide[1], previous.full.detach())
+                        center = F.avg_pool2d(guided, spec.stride)
+                    elif previous.at_next is not None:
+                        center = previous.at_next.detach()
+                    else:
+                        center = F.avg_pool2d(previous.full.detach(), spec.stride)
                     spread = local_spread(center) if spec.spread else None
                     hypotheses = residual_hypotheses(center, spec.planes, spec.interval, max_disparity, spread)
                     if spec.candidates:

@@ -109,6 +109,9 @@ def test_export_cli_writes_a_graph_for_any_size(tmp_path, pair, reference, capsy
     graph = onnx.load(str(out))
     meta = {p.key: p.value for p in graph.metadata_props}
     assert '"name": "light_cas"' in meta["preset"] and "light_cas.safetensors" in meta["weights"]
+    # the one average pool centres stage 2 on stage 1's full-resolution disparity; stage 3
+    # takes stage 2's on its own grid (no interpolation, so no bf16 rounding in OpenVINO)
+    assert [node.op_type for node in graph.graph.node].count("AveragePool") == 1
     session = onnxruntime.InferenceSession(str(out), providers=["CPUExecutionProvider"])
     left, right = (np.ascontiguousarray(v.transpose(2, 0, 1)[None], dtype=np.float32) / 255.0 for v in pair)
     confidence, *stages = session.run(None, {"left": left, "right": right,

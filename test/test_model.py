@@ -45,8 +45,9 @@ def test_default_preset_at_kitti_size():
 def test_inference_upsamples_a_stage_followed_by_another_to_the_next_stages_grid_only():
     """At inference a refining stage followed by another gives as ``full`` its disparity on
     the next stage's grid, each value repeated over the pixels it covers (all that the next
-    stage's window centre needs); the first and the last stage's, and every stage's in
-    training (for the loss), are the full-resolution upsampling."""
+    stage's window centre needs, which it takes as ``at_next``, not averaged back from the
+    repeat); the first and the last stage's, and every stage's in training (for the loss), are
+    the full-resolution upsampling."""
     model = StereoEstimator.from_pretrained().model
     preset = model.preset
     left, right = (torch.from_numpy(v).permute(2, 0, 1)[None].float() / 255 for v in _pair(128, 256))
@@ -59,6 +60,10 @@ def test_inference_upsamples_a_stage_followed_by_another_to_the_next_stages_grid
                 repeated = F.interpolate(F.avg_pool2d(stage.full, s), scale_factor=s, mode="nearest")
                 assert stage.full.shape == (1, 1, 128, 256)
                 assert ((stage.full - repeated).abs().max() < 1e-4) == coarse, (train, s)
+                assert (stage.at_next is not None) == coarse
+                if coarse:
+                    assert stage.at_next.shape == (1, 1, 128 // s, 256 // s)
+                    assert torch.equal(F.interpolate(stage.at_next, scale_factor=s, mode="nearest"), stage.full)
     model.eval()
 
 
