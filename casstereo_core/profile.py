@@ -28,7 +28,7 @@ from .imageio import write_bytes_atomic
 from .presets import load_preset
 from .weights import load_into, read_weights, shipped_weights
 
-BACKENDS = ("torch", "openvino", "openvino-bf16")
+BACKENDS = ("torch", "openvino", "openvino-bf16", "openvino-int8")
 
 
 def _count_mkldnn_convolutions() -> None:
@@ -132,17 +132,22 @@ def torch_times(model: CascadeStereo, left: torch.Tensor, right: torch.Tensor, r
 
 
 def openvino_times(model: CascadeStereo, left: torch.Tensor, right: torch.Tensor, repeats: int,
-                   threads: int, precision: str = "fp32") -> dict[str, float]:
+                   threads: int, precision: str = "fp32", weights: Path | None = None) -> dict[str, float]:
     """Milliseconds per block from OpenVINO's performance counters (median over repeats),
-    inference in ``precision`` (fp32 or bf16)."""
+    inference in ``precision`` (fp32, bf16, or int8: the int8 graph of ``weights``)."""
     import openvino
 
     from .backends import compile_openvino, openvino_config
     from .export import export_onnx
-    with tempfile.TemporaryDirectory(prefix="casstereo-") as folder:
-        path = export_onnx(model, Path(folder) / "model.onnx")
-        compiled = compile_openvino(openvino.Core().read_model(str(path)), tuple(left.shape[-2:]),
-                                    {**openvino_config(threads, precision), "PERF_COUNT": True})
+    from .quantization import read_int8_graph
+    if precision == "int8":
+        if weights is None:
+            raise ValueError("openvino-int8 profiles trained weights and their int8 graph")
+        graph = read_int8_graph(weights)
+    else:
+        with tempfile.TemporaryDirectory(prefix="casstereo-") as folder:
+            graph = openvino.Core().read_model(str(export_onnx(model, Path(folder) / "model.onnx")))
+    compiled = compile_openvino(graph, tuple(left.shape[-2:]), {**openvino_config(threads, precision), "PERF_COUNT": True})
     request = compiled.create_infer_request()
     feeds = {"left": left.numpy(), "right": right.numpy(),
              "max_disparity": np.array(model.preset.max_disparity, dtype=np.float32)}
@@ -214,7 +219,7 @@ def run(args: argparse.Namespace) -> int:
             times[backend] = torch_times(model, left, right, args.repeats)
         else:
             times[backend] = openvino_times(model, left, right, args.repeats, torch.get_num_threads(),
-                                            "bf16" if backend == "openvino-bf16" else "fp32")
+                                            backend.partition("-")[2] or "fp32", path if path.is_file() else None)
     table = to_markdown(preset.name, (w, h), len(preset.stages), gflop, times)
     args.out.mkdir(parents=True, exist_ok=True)
     write_bytes_atomic(args.out / "profile.md", table.encode())

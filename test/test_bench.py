@@ -82,16 +82,17 @@ def test_bench_node_reports_overhead_beyond_predict(tmp_path, capsys, monkeypatc
 def test_profile_splits_flops_and_time_into_blocks(tmp_path, capsys):
     from casstereo_core.profile import blocks
     out = tmp_path / "profile"
-    assert main(["profile", "--preset", "light_cas", "--size", "150x90", "--backends", "torch,openvino",
+    assert main(["profile", "--preset", "light_cas", "--size", "150x90", "--backends", "torch,openvino,openvino-int8",
                  "--repeats", "1", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     report = json.loads((out / "profile.json").read_text())
     assert report["size"] == [160, 96]  # rounded up to the input multiple
-    assert set(report["gflop"]) == set(blocks(3)) == set(report["ms"]["torch"]) == set(report["ms"]["openvino"])
+    assert set(report["gflop"]) == set(blocks(3)) == set(report["ms"]["torch"]) == set(report["ms"]["openvino"]) \
+        == set(report["ms"]["openvino-int8"])
     # every block's convolutions are counted, the oneDNN 3D ones of the first stage included
     for block in ("features", "stage1 regularization", "stage2 regularization", "stage3 upsampler"):
         assert report["gflop"][block] > 0.01, block
-    for backend in ("torch", "openvino"):
+    for backend in ("torch", "openvino", "openvino-int8"):
         times = report["ms"][backend]
         assert all(times[b] > 0 for b in blocks(3) if b != "other"), (backend, times)
     assert "| stage1 regularization |" in printed and "| **total** |" in printed
