@@ -91,6 +91,7 @@ def quantize(model: CascadeStereo, weights: Path, out: Path, pairs: int = 24) ->
     tmp = out.with_name(f".{out.stem}.{os.getpid()}.tmp.xml")
     try:
         openvino.save_model(quantised, str(tmp), compress_to_fp16=False)
+        out.unlink(missing_ok=True)  # never an old .xml beside a new .bin: the .xml goes in last
         os.replace(tmp.with_suffix(".bin"), out.with_suffix(".bin"))
         os.replace(tmp, out)
     finally:
