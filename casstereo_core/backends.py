@@ -50,6 +50,10 @@ class _OnnxBackend:
     def __init__(self, model: CascadeStereo, threads: int, precision: str = "fp32") -> None:
         self.max_disparity = float(model.preset.max_disparity)
         self.outputs = output_names(len(model.preset.stages))
+        self._open(model, threads, precision)
+
+    def _open(self, model: CascadeStereo, threads: int, precision: str) -> None:
+        """Export ``model`` into a temporary ONNX file and load it."""
         with tempfile.TemporaryDirectory(prefix="casstereo-") as folder:
             self._load(export_onnx(model, Path(folder) / "model.onnx"), threads, precision)
 
@@ -116,16 +120,18 @@ class OpenVinoBackend(_OnnxBackend):
 
     def __init__(self, model: CascadeStereo, threads: int, precision: str = "fp32",
                  weights: Path | None = None) -> None:
+        self.weights = weights
+        super().__init__(model, threads, precision)
+
+    def _open(self, model: CascadeStereo, threads: int, precision: str) -> None:
         if precision != "int8":
-            super().__init__(model, threads, precision)
+            super()._open(model, threads, precision)
             return
         from .quantization import read_int8_graph
 
-        if weights is None:
+        if self.weights is None:
             raise ValueError("precision int8 needs trained weights and their int8 graph (casstereo quantize)")
-        self.max_disparity = float(model.preset.max_disparity)
-        self.outputs = output_names(len(model.preset.stages))
-        self._setup(read_int8_graph(weights), threads, precision)
+        self._setup(read_int8_graph(self.weights), threads, precision)
 
     def _load(self, path: Path, threads: int, precision: str) -> None:
         import openvino
