@@ -26,6 +26,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from .backends import BACKENDS, PRECISIONS
 from .imageio import colorize_disparity, colorize_error, write_bytes_atomic, write_png
 from .metrics import MetricAccumulator, fill_holes_background
 from .progress import progress
@@ -233,14 +234,15 @@ def sources_markdown(reports: dict[str, EvalReport], settings: str) -> str:
 
 
 def network_settings(network: Any) -> str:
-    """One line naming a ``Configured`` network's weights, input scale, census propagation and
-    plane fitting."""
+    """One line naming a ``Configured`` network's weights, input scale, census propagation,
+    plane fitting, backend and precision."""
     scale = ("auto (the factor at which each pair's range fills the network's, at most "
              f"{MAX_FILL_SCALE:g})" if network.scale == "auto" else f"{network.scale:g}")
     estimator = network.estimator
     return (f"{NETWORK_NAME}: {estimator.source} (preset {estimator.preset.name}), input scale {scale}, "
             f"census propagation {'on' if network.propagation else 'off'}, "
-            f"plane fitting {'on' if network.plane_fit else 'off'}.")
+            f"plane fitting {'on' if network.plane_fit else 'off'}. Backend {estimator.backend.name}, "
+            f"precision {estimator.precision}.")
 
 
 def sources_summary(reports: dict[str, EvalReport]) -> str:
@@ -404,6 +406,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(Middlebury's ndisp, SGBM's range too; 192 for KITTI and the synthetic "
                              "set) fills the network's range, at most 1.5")
     parser.add_argument("--device", default="cpu", help="torch device for the network")
+    parser.add_argument("--backend", default="torch", choices=list(BACKENDS), help="inference engine of the network")
+    parser.add_argument("--precision", default="fp32", choices=list(PRECISIONS),
+                        help="the network's precision (int8: backend openvino)")
     parser.add_argument("--propagation", action="store_true",
                         help="score the network with the census propagation at depth edges")
     parser.add_argument("--plane-fit", action="store_true",
@@ -424,7 +429,8 @@ def _build_methods(args: argparse.Namespace) -> dict[str, Any]:
 
     if args.weights is not None and not Path(args.weights).is_file():
         raise FileNotFoundError(f"weights file not found: {args.weights}")
-    estimator = StereoEstimator.from_pretrained(weights=args.weights, preset=args.preset, device=args.device)
+    estimator = StereoEstimator.from_pretrained(weights=args.weights, preset=args.preset, device=args.device,
+                                                backend=args.backend, precision=args.precision)
     methods: dict[str, Any] = {NETWORK_NAME: Configured(estimator, args.network_scale, args.propagation,
                                                           args.plane_fit)}
     if not args.no_sgbm:

@@ -392,3 +392,11 @@ def test_run_renders_the_synthetic_set_at_the_size_asked(tmp_path: Path, weights
     assert "## heldout synthetic (1 pair, 160x96)" in capsys.readouterr().out
     panel = read_image(next((out / "panels").iterdir()))
     assert panel.shape == (2 * 96, 2 * 160, 3)
+
+
+def test_the_network_runs_in_the_backend_and_precision_asked_for(tmp_path: Path) -> None:
+    from casstereo_core.evaluate import NETWORK_NAME, _build_methods, network_settings
+    args = parse("--synthetic", "1", "--out", str(tmp_path), "--backend", "openvino", "--precision", "int8")
+    network = _build_methods(args)[NETWORK_NAME]
+    assert network.estimator.backend.name == "openvino" and network.estimator.precision == "int8"
+    assert network_settings(network).endswith("Backend openvino, precision int8.")
