@@ -93,21 +93,33 @@ class OnnxRuntimeBackend(_OnnxBackend):
 def openvino_config(threads: int, precision: str = "fp32") -> dict[str, object]:
     """OpenVINO CPU plugin settings: `threads` threads, latency first, fp32, bf16 or int8. Left
     to itself the plugin picks bf16 on CPUs with AMX or AVX-512 BF16 (0.2 px mean off torch's
-    output on one) and fp32 elsewhere, so fp32 is asked for explicitly; bf16 runs as fp32
-    where the CPU has no bf16 instructions. int8 (a quantised graph) runs what it does not
-    quantise in fp32: in bf16 its final disparity came out 0.2-0.3 px too large on a real scene."""
+    output on one) and fp32 elsewhere, so fp32 is asked for explicitly. bf16, and what an int8
+    graph does not quantise, run in bf16 where the CPU has bf16 instructions and in fp32
+    elsewhere."""
     return {"INFERENCE_NUM_THREADS": threads, "PERFORMANCE_HINT": "LATENCY",
-            "INFERENCE_PRECISION_HINT": {"fp32": "f32", "bf16": "bf16", "int8": "f32"}[precision]}
+            "INFERENCE_PRECISION_HINT": {"fp32": "f32", "bf16": "bf16", "int8": "bf16"}[precision]}
+
+
+def keep_grids_fp32(model: openvino.Model) -> None:
+    """Make every GridSample's sampling grid (B x H x N x 2, normalised columns) an output of
+    ``model`` too. In bf16 the CPU plugin lowers the nodes upstream of a convolution, the
+    warping's column arithmetic among them (a column of ~400 in bf16 is a multiple of 2), but
+    keeps what feeds a graph output in fp32. With the grids in bf16 the int8 graph's final
+    disparity on a real scene came out 0.2 px too large (bad-1 10 -> 18 %), and plain bf16's
+    was 0.1 px off fp32's; with them in fp32, 0.08 and 0.05 px off fp32's on average."""
+    model.add_outputs([op.input_value(1) for op in model.get_ordered_ops() if op.get_type_name() == "GridSample"])
 
 
 def compile_openvino(model: openvino.Model, size: tuple[int, int], config: dict[str, object]) -> openvino.CompiledModel:
     """The exported network compiled for one input size H x W (static shapes: in bf16 10-20 %
-    faster than the dynamic graph, in fp32 the same)."""
+    faster than the dynamic graph, in fp32 the same); below fp32, its warping grids stay fp32."""
     import openvino
 
     static = model.clone()
     shape = [1, 3, *size]
     static.reshape({"left": shape, "right": shape, "max_disparity": []})
+    if config["INFERENCE_PRECISION_HINT"] != "f32":
+        keep_grids_fp32(static)
     return openvino.Core().compile_model(static, "CPU", config)
 
 

@@ -84,6 +84,30 @@ def test_openvino_bf16_runs_close_to_torch(pair, reference):
     assert both.mean() > 0.99 and np.abs(out.disparity - expected)[both].mean() < 0.5
 
 
+@pytest.mark.parametrize("precision", ["bf16", "int8"])
+def test_openvino_below_fp32_keeps_the_warping_grids_fp32(pair, precision):
+    """The CPU plugin lowers to bf16 what lies upstream of a convolution, the warping's column
+    arithmetic too; every GridSample's grid must come from an fp32 node, with no bf16
+    reorder between."""
+    import openvino
+
+    if "BF16" not in openvino.Core().get_property("CPU", "OPTIMIZATION_CAPABILITIES"):
+        pytest.skip("this CPU has no bf16 instructions: OpenVINO runs bf16 as fp32")
+    est = StereoEstimator.from_pretrained(backend="openvino", precision=precision)
+    est.predict(*pair)
+    runtime = est.backend.compiled.get_runtime_model()
+    samplers = [op for op in runtime.get_ordered_ops() if op.get_rt_info()["layerType"].astype(str) == "GridSample"]
+    assert len(samplers) >= 10
+    for sampler in samplers:
+        source = sampler.input_value(1).get_node()
+        while True:
+            info = source.get_rt_info()
+            assert info["runtimePrecision"].astype(str) == "f32", sampler.get_friendly_name()
+            if info["layerType"].astype(str) not in ("Reorder", "Reshape"):
+                break
+            source = source.input_value(0).get_node()
+
+
 @pytest.mark.parametrize("kwargs, message", [
     ({"backend": "tensorrt"}, "unknown backend 'tensorrt'; use torch, onnxruntime, openvino"),
     ({"backend": "onnxruntime", "precision": "bf16"}, "backend onnxruntime runs fp32;"),
