@@ -2,7 +2,8 @@
 
 Only the convolutions of the cost-volume regularisations and of the upsamplers' masks are
 quantised (NNCF: per-channel int8 weights, per-tensor activations calibrated on procedural
-pairs). The features stay in fp32, because the correlations compare them (quantised, they cost
+pairs). The features stay in floating point (bf16 where the CPU has it, else fp32: see
+``backends.openvino_config``), because the correlations compare them (quantised, they cost
 0.6 point of bad-2 on the tuning pairs), and so do the cost volumes, the warping, the
 regressions and the upsampling arithmetic, where 8 bits would move disparities by pixels. The
 result is an OpenVINO IR (``NAME.int8.xml`` and ``.bin`` beside the weights) that carries
