@@ -243,7 +243,7 @@ class OfflineReplay:
     def _info(self) -> dict[str, str]:
         est = self.pipeline.estimator
         return {"device": str(est.device), "preset": est.preset.name, "weights": str(est.source),
-                "backend": est.backend.name, "mode": "replay"}
+                "precision": est.precision, "backend": est.backend.name, "mode": "replay"}
 
     def summary(self, wall_s: float, partial: bool) -> dict[str, Any]:
         stats = self.sync.stats

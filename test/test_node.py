@@ -317,6 +317,8 @@ def test_parameter_changes_at_runtime(node, rig, weights):
     rig.wait_status(lambda s: s.values["backend"] == "openvino", 3.0, "the openvino backend")
     _, exported = send(rig, good(sample))
     assert np.nanmean(np.abs(image_to_array(exported.image) - image_to_array(second.image))) < 0.05
+    (result,) = rig.set_parameters({"precision": "int8"})  # these weights have no int8 graph
+    assert not result.successful and f"no int8 graph for {weights[1]}" in result.reason, result.reason
     assert rig.set_parameters({"backend": "torch"})[0].successful
 
     results = rig.set_parameters({"scale": 0.5, "confidence_threshold": 0.9})

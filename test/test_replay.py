@@ -134,6 +134,26 @@ def test_replay_with_the_openvino_backend_matches_torch(setup, tmp_path, capsys)
         assert np.nanmean(np.abs(got - expected)) < 0.05
 
 
+def test_replay_runs_the_shipped_int8_graph(setup, tmp_path, capsys):
+    root, _, _, samples = setup
+    params = tmp_path / "int8.yaml"
+    params.write_text("stereo_node:\n  ros__parameters:\n    max_disparity: 48.0\n"
+                      "    backend: openvino\n    precision: int8\n")
+    out = tmp_path / "out"
+    assert main(["replay", str(root / "in"), "-o", str(out), "--params", str(params)]) == 0
+    assert "pairs processed: 3" in capsys.readouterr().out
+    topics = _read(out)
+    values = {kv.key: kv.value for kv in topics["/diagnostics"][0][1].status[0].values}
+    assert (values["backend"], values["precision"]) == ("openvino", "int8")
+    shipped = StereoEstimator.from_pretrained()
+    for i, (_, msg) in enumerate(topics["/disparity"]):
+        got = np.frombuffer(msg.image.data, dtype=np.float32).reshape(H, W)
+        expected = shipped.predict(samples[i].left, samples[i].right, max_disparity=48.0).disparity - DOFFS
+        gap = np.abs(got - expected)
+        assert np.isfinite(gap).mean() > 0.99
+        assert np.nanmedian(gap) < 0.1 and np.nanmean(gap) < 0.3
+
+
 @pytest.mark.parametrize("kind", ["truncated", "missing_topic", "absent", "empty"])
 def test_bad_input_bags(setup, capsys, kind, tmp_path):
     root, _, params, _ = setup
