@@ -55,11 +55,8 @@ class RateMeter:
     def __init__(self, window_s: float = RATE_WINDOW_S) -> None:
         self.window_s = window_s
         self._times: deque[float] = deque()
-        self.first: float | None = None
 
     def tick(self, now: float) -> None:
-        if self.first is None:
-            self.first = now
         self._times.append(now)
         self._prune(now)
 
@@ -116,14 +113,6 @@ class StereoDiagnostics:
     def arrival(self, stream: str, now: float) -> None:
         with self._lock:
             self._arrivals[stream].tick(now)
-
-    def last_arrival(self, stream: str) -> float | None:
-        with self._lock:
-            return self._arrivals[stream].last
-
-    def first_arrival(self, stream: str) -> float | None:
-        with self._lock:
-            return self._arrivals[stream].first
 
     def synchronised(self, now: float, dropped: bool) -> None:
         """A matched set was queued for inference; ``dropped``: it replaced one still waiting."""

@@ -131,6 +131,8 @@ class StereoNode(Node):
         self._slot = LatestSlot()
         self._log = ThrottledLog(self)
         self._diag = StereoDiagnostics(STREAMS, IMAGE_STREAMS, INPUT_ERROR_KINDS, WARNING_KINDS)
+        # image stream -> arrival of its first image since its camera_info last came
+        self._uncalibrated_since: dict[str, float | None] = dict.fromkeys(IMAGE_STREAMS)
         self._topics: dict[str, str] = {}
         overrides = QoSOverridingOptions.with_default_policies()
         self._publishers_by_topic = {
@@ -191,6 +193,8 @@ class StereoNode(Node):
         self._diag.arrival(stream, now)
         if stream in IMAGE_STREAMS:
             self._check_camera_info(stream, now)
+        else:
+            self._uncalibrated_since[stream.replace("camera_info", "image_rect")] = None
         before = sum(self._sync.stats.non_monotonic.values())
         matched = self._sync.add(stream, _stamp_ns(msg), msg)
         stats = self._sync.stats
@@ -203,10 +207,13 @@ class StereoNode(Node):
             self._diag.synchronised(now, dropped)
 
     def _check_camera_info(self, image_stream: str, now: float) -> None:
+        """An input error once images have kept arriving for MISSING_INFO_S with no camera_info
+        between them (at any frame rate: each image may come just before its camera_info)."""
         info_stream = image_stream.replace("image_rect", "camera_info")
-        first_image = self._diag.first_arrival(image_stream)
-        last_info = self._diag.last_arrival(info_stream)
-        if now - first_image > MISSING_INFO_S and (last_info is None or now - last_info > MISSING_INFO_S):
+        since = self._uncalibrated_since[image_stream]
+        if since is None:
+            self._uncalibrated_since[image_stream] = now
+        elif now - since > MISSING_INFO_S:
             self._input_error(InputError("missing_camera_info", f"no message on {self._topics[info_stream]} "
                                                                 f"for {MISSING_INFO_S:g} s while "
                                                                 f"{self._topics[image_stream]} arrives"))

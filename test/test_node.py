@@ -265,6 +265,19 @@ def test_missing_camera_info_is_an_error(node, rig):
     send(rig, good(sample))
 
 
+def test_a_slow_camera_is_not_missing_its_camera_info(node, rig):
+    """Pairs 2.5 s apart, each image arriving just before its camera_info, are no input error."""
+    sample = pair(11)
+    time.sleep(1.2)  # a status newer than the last test's frames
+    before = count(rig, "input error missing_camera_info")
+    for k in range(3):
+        if k:
+            time.sleep(2.5)
+        send(rig, good(sample))
+    time.sleep(1.2)
+    assert count(rig, "input error missing_camera_info") == before
+
+
 def test_zero_baseline_gives_disparity_without_depth(node, rig):
     sample = pair(10)
     before = count(rig, "warning zero_baseline")
