@@ -46,7 +46,8 @@ class StereoParams:
     precision: str = _param("fp32", "inference precision (fp16: CUDA; int8: backend openvino)",
                             choices=tuple(PRECISIONS))
     backend: str = _param("torch", "inference engine: torch, or the network exported to ONNX and run by "
-                                   "onnxruntime or openvino (CPU, fp32)", choices=BACKENDS)
+                                   "onnxruntime or openvino (CPU; fp32, or bf16 or int8 with openvino)",
+                          choices=BACKENDS)
     max_disparity: float = _param(0.0, "disparity search range in input pixels; 0: the preset's",
                                   bounds=(0.0, 1024.0))
     scale: float = _param(1.0, "run the network at this fraction of the input size; outputs stay "

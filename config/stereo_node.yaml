@@ -10,7 +10,7 @@
     weights: ""                    # safetensors file; "": the preset's shipped weights
     device: auto                   # auto | cpu | cuda
     precision: fp32                # fp32 | bf16 | fp16 (CUDA only) | int8 (backend openvino)
-    backend: torch                 # torch | onnxruntime | openvino (CPU, fp32)
+    backend: torch                 # torch | onnxruntime | openvino (CPU; openvino also bf16, int8)
     max_disparity: 0.0             # search range in input pixels; 0: the network's whole range
     scale: 1.0                     # network input size / image size, 0 .. 2.0; outputs keep the image size; 0: max_disparity fills the range
     propagation: false             # census propagation at depth edges (about 40-50 ms a 640x480 frame on 2 cores)
