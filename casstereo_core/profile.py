@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import tempfile
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -134,20 +133,12 @@ def torch_times(model: CascadeStereo, left: torch.Tensor, right: torch.Tensor, r
 def openvino_times(model: CascadeStereo, left: torch.Tensor, right: torch.Tensor, repeats: int,
                    threads: int, precision: str = "fp32", weights: Path | None = None) -> dict[str, float]:
     """Milliseconds per block from OpenVINO's performance counters (median over repeats),
-    inference in ``precision`` (fp32, bf16, or int8: the int8 graph of ``weights``)."""
-    import openvino
+    inference in ``precision`` (fp32, bf16, or int8: the int8 graph of ``weights``), the graph
+    the openvino backend runs."""
+    from .backends import OpenVinoBackend, compile_openvino
 
-    from .backends import compile_openvino, openvino_config
-    from .export import export_onnx
-    from .quantization import read_int8_graph
-    if precision == "int8":
-        if weights is None:
-            raise ValueError("openvino-int8 profiles trained weights and their int8 graph")
-        graph = read_int8_graph(weights)
-    else:
-        with tempfile.TemporaryDirectory(prefix="casstereo-") as folder:
-            graph = openvino.Core().read_model(str(export_onnx(model, Path(folder) / "model.onnx")))
-    compiled = compile_openvino(graph, tuple(left.shape[-2:]), {**openvino_config(threads, precision), "PERF_COUNT": True})
+    backend = OpenVinoBackend(model, threads, precision, weights)
+    compiled = compile_openvino(backend.model, tuple(left.shape[-2:]), {**backend.config, "PERF_COUNT": True})
     request = compiled.create_infer_request()
     feeds = {"left": left.numpy(), "right": right.numpy(),
              "max_disparity": np.array(model.preset.max_disparity, dtype=np.float32)}
