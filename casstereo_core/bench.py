@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import re
-import resource
 import subprocess
 import sys
 import time
@@ -31,6 +30,7 @@ import numpy as np
 
 from .backends import BACKENDS
 from .imageio import write_bytes_atomic, write_png
+from .memory import baseline_mb, peak_resident_mb
 from .plots import line_chart
 from .progress import progress
 from .stop_signals import signals_deferred
@@ -112,7 +112,11 @@ def measure(method: str, width: int, height: int, device: str, precision: str, w
     if sgbm is not None:
         sgbm.predict(left, right)
     cuda = device.startswith("cuda")
-    rss_loaded = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    peak_loading = peak_resident_mb()
+    # The runs' own peak above the RSS in use once loaded. Loading can leave a larger transient
+    # peak and freed heap pages that stay resident (the exported backends' ONNX export); the
+    # first would hide the runs' peak, the second part of their rise.
+    rss_loaded = baseline_mb()
     for _ in range(warmup):
         runner.predict(left, right)
     if cuda:
@@ -130,8 +134,9 @@ def measure(method: str, width: int, height: int, device: str, precision: str, w
     if cuda:
         result["peak_mb"] = result["inference_mb"] = torch.cuda.max_memory_allocated() / 2 ** 20
     else:
-        result["peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-        result["inference_mb"] = result["peak_mb"] - rss_loaded
+        peak_runs = peak_resident_mb()
+        result["peak_mb"] = max(peak_loading, peak_runs)
+        result["inference_mb"] = peak_runs - rss_loaded
     if sgbm is not None:
         result["beside"] = {"method": "sgbm", "ms": float(np.median(sgbm_totals)),
                             "own_ms": result["timings_ms"]["total"]["median"]}

@@ -11,16 +11,12 @@ fresh process; the figures vary by some tens of MB from run to run.
 from __future__ import annotations
 
 import argparse
-import resource
 import sys
 
 import torch
 
 from casstereo_core.bench import make_runner, parse_size, sample_pair
-
-
-def peak_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+from casstereo_core.memory import baseline_mb, peak_resident_mb
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,15 +30,15 @@ def main(argv: list[str] | None = None) -> int:
     left, right = sample_pair(width, height)
     estimator = make_runner(args.preset, "cpu", "fp32")
     model = estimator.model
-    loaded = peak_mb()
+    loaded = baseline_mb()
     rows: list[tuple[str, float]] = []
 
     def record(name: str):
-        return lambda *_: rows.append((name, peak_mb() - loaded))
+        return lambda *_: rows.append((name, peak_resident_mb() - loaded))
 
     views = iter(("left", "right"))
     model.features.register_forward_hook(lambda *_: rows.append((f"{next(views)} view's features",
-                                                                 peak_mb() - loaded)))
+                                                                 peak_resident_mb() - loaded)))
     for k, stage in enumerate(model.stages, start=1):
         stage.regularization.register_forward_pre_hook(record(f"stage{k} volume"))
         stage.regularization.register_forward_hook(record(f"stage{k} regularization"))

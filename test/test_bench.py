@@ -4,6 +4,7 @@ import json
 
 import pytest
 
+from casstereo_core.bench import MIN_RISE_MB
 from casstereo_core.cli import main
 from casstereo_core.imageio import read_image
 
@@ -46,7 +47,8 @@ def test_default_preset_is_timed_beside_sgbm_at_640x480(tmp_path, capsys):
     assert method["beside"]["method"] == "sgbm" and method["beside"]["ms"] > 0 and "beside" not in sgbm
     assert method["beside"]["own_ms"] == method["timings_ms"]["total"]["median"]
     ratio = method["timings_ms"]["total"]["median"] / method["beside"]["ms"]
-    assert "| light_cas:openvino@0.25 / sgbm | 640x480 | - | " in printed
+    rise = f"{method['inference_mb'] / sgbm['inference_mb']:.2f}" if sgbm["inference_mb"] >= MIN_RISE_MB else "-"
+    assert f"| light_cas:openvino@0.25 / sgbm | 640x480 | {rise} | " in printed
     assert printed.split("| light_cas:openvino@0.25 / sgbm | 640x480 |")[1].split("\n")[0].endswith(f" {ratio:.2f} |")
     assert "SGBM timed on the same frame after each run" in printed
 
@@ -59,7 +61,7 @@ def test_a_cascade_is_timed_beside_its_single_volume_after_its_memory_is_read(tm
     row = printed.split("| gwcnet_cas / gwcnet | 160x96 |")[1].split("\n")[0]
     assert row.endswith(f" {paired['own_ms'] / paired['ms']:.2f} |")
     rise = single["inference_mb"]
-    assert row.split("|")[0].strip() == (f"{cascade['inference_mb'] / rise:.2f}" if rise >= 16 else "-")
+    assert row.split("|")[0].strip() == (f"{cascade['inference_mb'] / rise:.2f}" if rise >= MIN_RISE_MB else "-")
     assert "the two alternate frame by frame in the cascade's process" in printed
 
 
