@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+from collections.abc import Callable
 
 M_TRIM_THRESHOLD = -1
 M_MMAP_THRESHOLD = -3
@@ -21,12 +22,26 @@ def keep_freed_memory() -> bool:
     """
     global _applied
     if _applied is None:
-        name = ctypes.util.find_library("c")
-        try:
-            libc = ctypes.CDLL(name) if name else None
-            mallopt = getattr(libc, "mallopt", None)
-        except OSError:
-            mallopt = None
+        mallopt = _libc_function("mallopt")
         _applied = bool(mallopt and mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_MAX)
                         and mallopt(M_TRIM_THRESHOLD, 1 << 30))
     return _applied
+
+
+def release_freed_heap() -> bool:
+    """Return the heap's freed pages to the system now (glibc's malloc_trim), whatever the trim
+    threshold, so that the resident memory counts what is in use; False off glibc."""
+    trim = _libc_function("malloc_trim")
+    if trim is None:
+        return False
+    trim(0)
+    return True
+
+
+def _libc_function(name: str) -> Callable[..., int] | None:
+    """The C library's function ``name``, or None where there is none (not glibc)."""
+    library = ctypes.util.find_library("c")
+    try:
+        return getattr(ctypes.CDLL(library), name, None) if library else None
+    except OSError:
+        return None

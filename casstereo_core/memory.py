@@ -4,14 +4,16 @@ A peak measured from process start hides what runs after a larger transient: an 
 before the first frame, say, whose peak the frames' own may never pass. On Linux the kernel's
 high-water mark restarts when "5" is written to ``/proc/self/clear_refs`` (Linux 4.0 and
 later); elsewhere the peak is the process's since it started. Heap pages that were freed but
-not returned to the system stay resident and are reused by later allocations without a rise,
-so ``release_freed_heap`` returns them first (glibc's ``malloc_trim``).
+not returned to the system stay resident (``allocator.keep_freed_memory`` keeps them on
+purpose) and are reused by later allocations without a rise, so ``baseline_mb`` returns them
+first (``allocator.release_freed_heap``).
 """
 from __future__ import annotations
 
-import ctypes
 import resource
 from pathlib import Path
+
+from .allocator import release_freed_heap
 
 _STATUS = Path("/proc/self/status")
 _CLEAR_REFS = Path("/proc/self/clear_refs")
@@ -47,17 +49,6 @@ def restart_peak() -> bool:
         _CLEAR_REFS.write_text("5")
     except OSError:
         return False
-    return True
-
-
-def release_freed_heap() -> bool:
-    """Return the C heap's freed pages to the system, so that the RSS counts what is in use;
-    False where the C library has no ``malloc_trim`` (not glibc)."""
-    try:
-        trim = ctypes.CDLL(None).malloc_trim
-    except (OSError, AttributeError):
-        return False
-    trim(0)
     return True
 
 

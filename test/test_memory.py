@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from casstereo_core.memory import baseline_mb, peak_resident_mb, release_freed_heap, resident_mb, restart_peak
+from casstereo_core.allocator import release_freed_heap
+from casstereo_core.memory import baseline_mb, peak_resident_mb, resident_mb, restart_peak
 
 MB = 2 ** 20
 
