@@ -43,7 +43,7 @@ SGBM_DISPARITIES = 128
 VARIANT_BACKENDS = {**{name: name for name in BACKENDS}, "compile": "torch",
                     "openvino-bf16": "openvino", "openvino-int8": "openvino"}  # variant -> backend
 VARIANTS = tuple(VARIANT_BACKENDS)
-POST_PROCESSING = ("propagation", "plane_fit")  # the +options of a method
+POST_PROCESSING = ("sgbm_fusion", "propagation", "plane_fit")  # the +options of a method
 ACCURACY_SIZE = (256, 512)
 MIN_RISE_MB = 16.0  # a smaller memory rise (SGBM's) makes no meaningful denominator
 SGBM_BAR_SIZE = (640, 480)  # where the default preset is compared with SGBM
@@ -65,8 +65,8 @@ def sample_pair(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
 
 def make_runner(method: str, device: str, precision: str) -> Any:
     """SGBM, or the preset's estimator (shipped weights when there are any, else random ones)
-    with the method's backend variant, scale, census propagation and plane fitting
-    (``preset[:variant][@scale][+propagation][+plane_fit]``). ValueError names a bad method."""
+    with the method's backend variant, scale, SGBM fusion, census propagation and plane fitting
+    (``preset[:variant][@scale][+sgbm_fusion][+propagation][+plane_fit]``). ValueError names a bad method."""
     if method == "sgbm":
         from .sgbm import SGBM
         return SGBM(num_disparities=SGBM_DISPARITIES)
@@ -94,7 +94,7 @@ def make_runner(method: str, device: str, precision: str) -> Any:
         estimator = StereoEstimator.from_preset(preset, **options)
     if scale == 1.0 and not extras:
         return estimator
-    return Configured(estimator, scale, "propagation" in extras, "plane_fit" in extras)
+    return Configured(estimator, scale, "propagation" in extras, "plane_fit" in extras, "sgbm_fusion" in extras)
 
 
 def measure(method: str, width: int, height: int, device: str, precision: str, warmup: int,
@@ -183,7 +183,7 @@ def beside(method: str, size: tuple[int, int], methods: list[str]) -> str | None
 
 
 def method_preset(method: str) -> str:
-    """The preset of a benchmark method (``preset[:variant][@scale][+propagation][+plane_fit]``)."""
+    """The preset of a benchmark method (``preset[:variant][@scale][+sgbm_fusion][+propagation][+plane_fit]``)."""
     return re.split(r"[:@+]", method, maxsplit=1)[0]
 
 
@@ -278,8 +278,10 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sizes", default=DEFAULT_SIZES, help="comma-separated WxH")
     parser.add_argument("--methods", default=DEFAULT_METHODS,
-                        help="comma-separated: sgbm and/or PRESET[:VARIANT][@SCALE][+propagation][+plane_fit], "
+                        help="comma-separated: sgbm and/or "
+                             "PRESET[:VARIANT][@SCALE][+sgbm_fusion][+propagation][+plane_fit], "
                              "VARIANT one of " + ", ".join(VARIANTS) + ", SCALE the network's input scale, "
+                             "+sgbm_fusion with the learned SGBM fusion, "
                              "+propagation with the census propagation at depth edges, +plane_fit with the "
                              "plane fitting in textureless segments")
     parser.add_argument("--device", default="cpu")

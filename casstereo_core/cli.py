@@ -46,7 +46,7 @@ def cmd_infer(args: argparse.Namespace) -> int:
     left, right = read_image(args.left), read_image(args.right)
     estimator = load_estimator(args)
     result = estimator.predict(left, right, max_disparity=args.max_disparity, scale=args.scale,
-                               propagation=args.propagation, plane_fit=args.plane_fit)
+                               propagation=args.propagation, plane_fit=args.plane_fit, sgbm_fusion=args.sgbm_fusion)
     if out.suffix.lower() == ".pfm":
         write_pfm(out, result.disparity)
     else:
@@ -120,6 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
     infer.add_argument("--scale", type=input_scale, default=1.0,
                        help="run the network at this resolution factor; auto: the factor at which "
                             "--max-disparity fills the network's range (at most 1.5)")
+    infer.add_argument("--sgbm-fusion", action="store_true",
+                       help="take SGBM's disparity where the learned selector prefers it")
     infer.add_argument("--propagation", action="store_true", help="census propagation at depth edges")
     infer.add_argument("--plane-fit", action="store_true", help="plane fitting in textureless segments")
     _add_model_arguments(infer)

@@ -13,7 +13,8 @@ import torch.nn.functional as F
 from .allocator import keep_freed_memory
 from .backends import PRECISIONS, make_backend
 from .cascade import CascadeStereo, build_model
-from .presets import Preset, load_preset, presets
+from .fusion import SGBMFusion
+from .presets import Preset, load_preset
 from .plane_fit import fit_planes
 from .propagation import propagate
 from .scaling import range_fill_scale
@@ -29,8 +30,8 @@ class StereoOutput:
     """Result of one pair at the input's resolution, disparities in input pixels.
 
     disparity, confidence: H x W float32 (disparity NaN where invalid, confidence in [0, 1]);
-    stages: H x W float32 per stage, coarse to fine (the network's own, before any census
-    propagation or plane fitting); timings_ms: per section and "total".
+    stages: H x W float32 per stage, coarse to fine (the network's own, before any SGBM fusion,
+    census propagation or plane fitting); timings_ms: per section and "total".
     """
 
     disparity: np.ndarray
@@ -140,6 +141,7 @@ class StereoEstimator:
         self.trained = trained
         self.metadata = metadata or {}
         self.source = source
+        self._sgbm_fusion: SGBMFusion | None = None
 
     @property
     def preset(self) -> Preset:
@@ -183,10 +185,14 @@ class StereoEstimator:
                    backend=backend, compile=compile)
 
     def predict(self, left: np.ndarray, right: np.ndarray, max_disparity: float | None = None,
-                scale: float | str = 1.0, propagation: bool = False, plane_fit: bool = False) -> StereoOutput:
+                scale: float | str = 1.0, propagation: bool = False, plane_fit: bool = False,
+                sgbm_fusion: bool = False) -> StereoOutput:
         """Disparity of a rectified pair (see StereoOutput). ``scale`` < 1 runs the network at
         a lower resolution, > 1 at a higher one; "auto" picks ``range_fill_scale`` of
         ``max_disparity`` (input pixels), which otherwise only overrides the preset's range;
+        ``sgbm_fusion`` takes SGBM's disparity where the learned selector prefers it
+        (``fusion.py``; SGBM searching ``max_disparity``, else the preset's range, and on a CUDA
+        device matching on the CPU while the network runs), then
         ``propagation`` applies the census propagation at depth edges (``propagation.py``),
         then ``plane_fit`` the plane fitting in textureless segments (``plane_fit.py``), to the
         final disparity, at the input's resolution."""
@@ -204,6 +210,11 @@ class StereoEstimator:
             raise ValueError(f"image {w}x{h} at scale {scale} is {net_w}x{net_h}, smaller than the "
                              f"network's minimum {self.min_size}x{self.min_size}")
         timer = SectionTimer(self.device)
+        sgbm_range = max_disparity or float(self.preset.max_disparity)
+        if sgbm_fusion and self._sgbm_fusion is None:
+            self._sgbm_fusion = SGBMFusion()
+        # on a GPU SGBM matches on the CPU meanwhile; on the CPU it would contend for the network's cores
+        sgbm = self._sgbm_fusion.match(left, right, sgbm_range) if sgbm_fusion and self.device.type == "cuda" else None
         with torch.inference_mode():
             with timer("preprocess"):
                 pair = torch.cat([to_tensor(left, self.device), to_tensor(right, self.device)], dim=0)
@@ -222,6 +233,13 @@ class StereoEstimator:
                 maps = maps[0].cpu().numpy()
         stages = [np.where(np.isfinite(s), s, np.nan).astype(np.float32) for s in maps[1:]]
         disparity = stages[-1]
+        confidence = np.clip(np.nan_to_num(maps[0]), 0.0, 1.0)
+        if sgbm_fusion:
+            with timer("sgbm_fusion"):
+                finite = np.isfinite(disparity)
+                matched = (sgbm if sgbm is not None else self._sgbm_fusion.match(left, right, sgbm_range)).result()
+                fused = self._sgbm_fusion(matched, np.where(finite, disparity, 0.0), confidence, left, right)[0]
+                disparity = np.where(finite, fused, np.nan).astype(np.float32)
         if propagation:
             with timer("propagation"):
                 finite = np.isfinite(disparity)
@@ -232,19 +250,21 @@ class StereoEstimator:
                 disparity = fit_planes(disparity, left)[0]
         timings = dict(timer.ms)
         timings["total"] = 1000.0 * (time.perf_counter() - start)
-        return StereoOutput(disparity=disparity, confidence=np.clip(np.nan_to_num(maps[0]), 0.0, 1.0),
+        return StereoOutput(disparity=disparity, confidence=confidence,
                             stages=stages, timings_ms=timings)
 
 
 class Configured:
     """An estimator whose ``predict`` uses fixed options (the network's ``scale``, census
-    ``propagation``, ``plane_fit``): one method in ``casstereo bench`` and ``casstereo eval``."""
+    ``propagation``, ``plane_fit``, ``sgbm_fusion``): one method in ``casstereo bench`` and
+    ``casstereo eval``."""
 
     def __init__(self, estimator: StereoEstimator, scale: float | str, propagation: bool,
-                 plane_fit: bool = False) -> None:
+                 plane_fit: bool = False, sgbm_fusion: bool = False) -> None:
         self.estimator, self.scale, self.propagation, self.plane_fit = estimator, scale, propagation, plane_fit
+        self.sgbm_fusion = sgbm_fusion
         self.trained = estimator.trained
 
     def predict(self, left: np.ndarray, right: np.ndarray, max_disparity: float | None = None) -> StereoOutput:
         return self.estimator.predict(left, right, max_disparity, scale=self.scale, propagation=self.propagation,
-                                      plane_fit=self.plane_fit)
+                                      plane_fit=self.plane_fit, sgbm_fusion=self.sgbm_fusion)

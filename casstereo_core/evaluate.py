@@ -234,12 +234,13 @@ def sources_markdown(reports: dict[str, EvalReport], settings: str) -> str:
 
 
 def network_settings(network: Any) -> str:
-    """One line naming a ``Configured`` network's weights, input scale, census propagation,
-    plane fitting, backend and precision."""
+    """One line naming a ``Configured`` network's weights, input scale, SGBM fusion, census
+    propagation, plane fitting, backend and precision."""
     scale = ("auto (the factor at which each pair's range fills the network's, at most "
              f"{MAX_FILL_SCALE:g})" if network.scale == "auto" else f"{network.scale:g}")
     estimator = network.estimator
     return (f"{NETWORK_NAME}: {estimator.source} (preset {estimator.preset.name}), input scale {scale}, "
+            f"SGBM fusion {'on' if network.sgbm_fusion else 'off'}, "
             f"census propagation {'on' if network.propagation else 'off'}, "
             f"plane fitting {'on' if network.plane_fit else 'off'}. Backend {estimator.backend.name}, "
             f"precision {estimator.precision}.")
@@ -409,6 +410,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", default="torch", choices=list(BACKENDS), help="inference engine of the network")
     parser.add_argument("--precision", default="fp32", choices=list(PRECISIONS),
                         help="the network's precision (int8: backend openvino)")
+    parser.add_argument("--sgbm-fusion", action="store_true",
+                        help="score the network with the SGBM fusion (SGBM's disparity where the learned "
+                             "selector prefers it)")
     parser.add_argument("--propagation", action="store_true",
                         help="score the network with the census propagation at depth edges")
     parser.add_argument("--plane-fit", action="store_true",
@@ -432,7 +436,7 @@ def _build_methods(args: argparse.Namespace) -> dict[str, Any]:
     estimator = StereoEstimator.from_pretrained(weights=args.weights, preset=args.preset, device=args.device,
                                                 backend=args.backend, precision=args.precision)
     methods: dict[str, Any] = {NETWORK_NAME: Configured(estimator, args.network_scale, args.propagation,
-                                                          args.plane_fit)}
+                                                          args.plane_fit, args.sgbm_fusion)}
     if not args.no_sgbm:
         methods[SGBM_NAME] = SGBM()
     return methods

@@ -54,9 +54,9 @@ def census(image: np.ndarray) -> np.ndarray:
     return cv2.merge(planes)
 
 
-def matching_cost(left_code: np.ndarray, right_code: np.ndarray, disparity: np.ndarray) -> np.ndarray:
-    """Mean census Hamming distance over a 5x5 box of matching each left pixel to the right view
-    at its disparity rounded to a pixel; a match outside the right view differs in every bit.
+def matching_cost(left_code: np.ndarray, right_code: np.ndarray, disparity: np.ndarray, box: int = BOX) -> np.ndarray:
+    """Mean census Hamming distance over a ``box`` x ``box`` square of matching each left pixel to
+    the right view at its disparity rounded to a pixel; a match outside the right view differs in every bit.
     codes: H x W x 4 uint8 (``census``); disparity: H x W float32. Returns H x W float32."""
     h, w = disparity.shape
     columns = _grid(h, w)[0] - np.round(disparity)
@@ -64,7 +64,7 @@ def matching_cost(left_code: np.ndarray, right_code: np.ndarray, disparity: np.n
     per_byte = cv2.LUT(cv2.bitwise_xor(left_code, warped), _POPCOUNT).view(np.uint32)[..., 0]
     differing = ((per_byte * np.uint32(0x01010101)) >> 24).astype(np.uint8)  # the four bytes' sum
     differing = cv2.max(differing, (columns < 0).view(np.uint8) * np.uint8(CENSUS_BITS))
-    return cv2.boxFilter(differing, cv2.CV_32F, (BOX, BOX), borderType=cv2.BORDER_REPLICATE)
+    return cv2.boxFilter(differing, cv2.CV_32F, (box, box), borderType=cv2.BORDER_REPLICATE)
 
 
 @lru_cache(maxsize=4)

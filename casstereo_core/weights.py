@@ -32,10 +32,15 @@ def save_weights(path: str | Path, state: dict[str, torch.Tensor], preset: Prese
 
     provenance: recipe, steps, hardware, evaluation ... (JSON-serialisable values).
     """
-    path = Path(path)
     metadata = {"format": FORMAT, "preset": preset.to_json()}
     metadata.update({k: v if isinstance(v, str) else json.dumps(v, sort_keys=True)
                      for k, v in provenance.items()})
+    write_safetensors(path, state, metadata)
+
+
+def write_safetensors(path: str | Path, state: dict[str, torch.Tensor], metadata: dict[str, str]) -> None:
+    """Write ``state`` and ``metadata`` atomically: a temp file in the same folder, then rename."""
+    path = Path(path)
     tensors = {k: v.detach().to("cpu").contiguous() for k, v in state.items()}
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
@@ -51,6 +56,18 @@ def save_weights(path: str | Path, state: dict[str, torch.Tensor], preset: Prese
 
 def read_weights(path: str | Path) -> tuple[dict[str, torch.Tensor], Preset, dict[str, str]]:
     """Tensors, preset and metadata of a weights file."""
+    tensors, metadata = read_safetensors(path, FORMAT)
+    if "preset" not in metadata:
+        raise WeightsError(f"{path}: metadata has no 'preset'")
+    try:
+        preset = preset_from_json(metadata["preset"], f"{path} metadata")
+    except PresetError as exc:
+        raise WeightsError(str(exc)) from None
+    return tensors, preset, metadata
+
+
+def read_safetensors(path: str | Path, file_format: str) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
+    """Tensors and metadata of a safetensors file whose metadata 'format' is ``file_format``."""
     path = Path(path)
     if not path.is_file():
         raise WeightsError(f"weights file not found: {path}")
@@ -60,15 +77,9 @@ def read_weights(path: str | Path) -> tuple[dict[str, torch.Tensor], Preset, dic
             tensors = {k: f.get_tensor(k) for k in f.keys()}
     except (SafetensorError, OSError, ValueError) as exc:
         raise WeightsError(f"{path}: not a readable safetensors file ({exc})") from None
-    if metadata.get("format") != FORMAT:
-        raise WeightsError(f"{path}: metadata 'format' is {metadata.get('format')!r}, expected {FORMAT!r}")
-    if "preset" not in metadata:
-        raise WeightsError(f"{path}: metadata has no 'preset'")
-    try:
-        preset = preset_from_json(metadata["preset"], f"{path} metadata")
-    except PresetError as exc:
-        raise WeightsError(str(exc)) from None
-    return tensors, preset, metadata
+    if metadata.get("format") != file_format:
+        raise WeightsError(f"{path}: metadata 'format' is {metadata.get('format')!r}, expected {file_format!r}")
+    return tensors, metadata
 
 
 def runnable_preset(spec: Preset, path: str | Path) -> Preset:

@@ -265,6 +265,7 @@ class StereoNode(Node):
         info = {"device": str(estimator.device), "preset": estimator.preset.name,
                 "weights": str(estimator.source), "precision": estimator.precision,
                 "backend": estimator.backend.name, "scale": f"{pipeline.scale:g}",
+                "sgbm fusion": str(params.sgbm_fusion).lower(),
                 "propagation": str(params.propagation).lower(),
                 "plane fit": str(params.plane_fit).lower(),
                 "max disparity (px)": f"{pipeline.max_disparity:g}",

@@ -53,6 +53,8 @@ class StereoParams:
     scale: float = _param(1.0, "run the network at this fraction of the input size; outputs stay "
                                "at the input size; 0: the scale at which max_disparity fills the "
                                "network's range (at most 1.5; 1 when max_disparity is 0)", bounds=(0.0, 2.0))
+    sgbm_fusion: bool = _param(False, "SGBM fusion: OpenCV SGBM runs beside the network and a learned "
+                                      "selector takes its disparity where it scores it the nearer to the truth")
     propagation: bool = _param(False, "census propagation at depth edges: pixels near an edge take a "
                                       "neighbour's disparity where it matches the images clearly better")
     plane_fit: bool = _param(False, "plane fitting in textureless segments: each flat region of the left "

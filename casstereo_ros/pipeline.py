@@ -164,7 +164,7 @@ class StereoPipeline:
         try:
             out = self.estimator.predict(left.pixels, right.pixels, max_disparity=self.params.max_disparity or None,
                                          scale=self.scale, propagation=self.params.propagation,
-                                         plane_fit=self.params.plane_fit)
+                                         plane_fit=self.params.plane_fit, sgbm_fusion=self.params.sgbm_fusion)
         except ValueError as exc:
             raise InputError("invalid_input", str(exc)) from None
         inferred = time.perf_counter()

@@ -13,6 +13,7 @@
     backend: torch                 # torch | onnxruntime | openvino (CPU; openvino also bf16, int8)
     max_disparity: 0.0             # search range in input pixels; 0: the network's whole range
     scale: 1.0                     # network input size / image size, 0 .. 2.0; outputs keep the image size; 0: max_disparity fills the range
+    sgbm_fusion: false             # learned fusion with OpenCV SGBM (about 130-190 ms a 640x480 frame on 2 cores)
     propagation: false             # census propagation at depth edges (about 40-50 ms a 640x480 frame on 2 cores)
     plane_fit: false               # plane fitting in textureless segments (about 25-35 ms a 640x480 frame on 2 cores)
     confidence_threshold: 0.0      # lower confidence: NaN in disparity, depth and points2

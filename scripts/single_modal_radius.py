@@ -13,8 +13,6 @@ import argparse
 import dataclasses
 import sys
 
-import numpy as np
-
 from casstereo_core import StereoEstimator
 from casstereo_core.cascade import build_model
 from casstereo_core.data import TUNING_SEED_BASE

@@ -34,7 +34,7 @@ def test_from_preset_is_untrained(raw):
     assert raw.trained is False and raw.preset.name == "light_cas" and raw.device.type == "cpu"
 
 
-@pytest.mark.parametrize("preset", sorted(f.stem for f in shipped_weights("light_cas").parent.glob("*.safetensors")))
+@pytest.mark.parametrize("preset", sorted(p for p in casstereo_core.presets() if shipped_weights(p).is_file()))
 def test_shipped_weights_load_by_their_preset_and_match_a_shifted_pair(preset):
     """Each preset with shipped weights loads them by name alone, records their evaluation,
     and recovers a textured pair's uniform shift to within half a pixel on most pixels."""

@@ -261,7 +261,7 @@ def test_run_end_to_end_with_saved_weights(tmp_path: Path, middlebury: Path, wei
     assert len(document["sources"]["real: mb"]["skipped"]) == 3
     assert "3 pairs skipped" in (out / "eval.md").read_text()
     assert (f"casstereo: {weights} (preset light_cas), input scale auto (the factor at which each pair's "
-            "range fills the network's, at most 1.5), census propagation off, plane fitting off.") in (out / "eval.md").read_text()
+            "range fills the network's, at most 1.5), SGBM fusion off, census propagation off, plane fitting off.") in (out / "eval.md").read_text()
     assert sorted(p.name for p in (out / "panels").iterdir()) == ["mb_Alpha.png", "mb_Beta.png"]
     assert read_image(out / "panels" / "mb_Alpha.png").shape == (3 * 48, 2 * 96, 3)
 

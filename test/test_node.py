@@ -356,7 +356,11 @@ def test_parameter_changes_at_runtime(node, rig, weights):
     rig.wait_status(lambda s: s.values["plane fit"] == "true", 3.0, "plane fitting on")
     _, planar = send(rig, good(sample))
     assert np.isfinite(image_to_array(planar.image)).all()
-    assert rig.set_parameters({"plane_fit": False})[0].successful
+    assert all(r.successful for r in rig.set_parameters({"plane_fit": False, "sgbm_fusion": True}))
+    rig.wait_status(lambda s: s.values["sgbm fusion"] == "true", 3.0, "SGBM fusion on")
+    _, fused = send(rig, good(sample))
+    assert np.isfinite(image_to_array(fused.image)).all()
+    assert rig.set_parameters({"sgbm_fusion": False})[0].successful
 
     (result,) = rig.set_parameters({"approximate_sync": True})
     assert result.successful and rig.set_parameters({"approximate_sync_tolerance_seconds": 0.02})[0].successful

@@ -95,7 +95,7 @@ def test_timings_cover_every_stage(estimator, sample):
     assert timings["total"] >= timings["inference"] >= timings["stage3"]
 
 
-@pytest.mark.parametrize("name", ["propagation", "plane_fit"])
+@pytest.mark.parametrize("name", ["sgbm_fusion", "propagation", "plane_fit"])
 def test_post_processing_parameters_reach_predict(estimator, sample, name):
     plain, processed = run(estimator, sample), run(estimator, sample, **{name: True})
     assert name in processed.timings_ms and name not in plain.timings_ms
