@@ -1,14 +1,14 @@
 """Train the SGBM fusion selector on procedural pairs and score its threshold on tuning pairs.
 
-    python scripts/train_fusion.py [--presets light_cas_288_candidates,light_cas] [--pairs 32]
-                                   [--steps 3000] [--out casstereo_core/weights/sgbm_fusion.safetensors]
+    python scripts/train_fusion.py [--presets light_cas_288_candidates,light_cas] [--pairs 64]
+                                   [--steps 6000] [--out casstereo_core/weights/sgbm_fusion.safetensors]
                                    [--tuning-pairs 24] [--thresholds 0.2 0.3 0.4 0.5 0.6]
 
 Each preset's shipped network and SGBM run on ``--pairs`` pairs of each of three kinds (640x480
 up to 110 px, 512x256 up to 192 px, and 640x480 foliage scenes up to 110 px; the network at
 ``scale="auto"``), rendered from seeds that no network phase trained on
-(``fusion_training.FUSION_SEED_BASE``); the selector trains on all of them (a few minutes on 2
-CPU cores; it is short, so it is not resumable). Then every threshold is scored on the tuning
+(``fusion_training.FUSION_SEED_BASE``); the selector trains on all of them (the whole
+script takes about 13 minutes on 2 CPU cores, short enough not to be resumable). Then every threshold is scored on the tuning
 pairs of the same three kinds (``TUNING_SEED_BASE``), never on the held-out set or a real
 pair, with the module's ``THRESHOLD`` marked.
 """
@@ -43,8 +43,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presets", default="light_cas_288_candidates,light_cas",
                         help="comma-separated presets whose shipped networks give the examples")
-    parser.add_argument("--pairs", type=int, default=32, help="training pairs of each kind and preset")
-    parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--pairs", type=int, default=64, help="training pairs of each kind and preset")
+    parser.add_argument("--steps", type=int, default=6000)
     parser.add_argument("--out", type=Path, default=shipped_selector_path())
     parser.add_argument("--tuning-pairs", type=int, default=24, help="tuning pairs of each kind")
     parser.add_argument("--thresholds", type=float, nargs="+", default=[0.2, 0.3, 0.4, 0.5, 0.6])

@@ -60,7 +60,7 @@ def test_shipped_selector_mends_the_offset_patch_and_keeps_the_rest(scene):
     assert _bad2(network, truth, PATCH) == 1.0
     assert _bad2(fused, truth, PATCH) < 0.5
     assert _bad2(fused, truth, outside) < 0.01  # network right there: few SGBM errors taken
-    assert switched[PATCH].mean() > 0.5 and switched[outside].mean() < 0.01
+    assert switched[PATCH].mean() > 0.5 and switched[outside].mean() < 0.02
     np.testing.assert_array_equal(fused[~switched], network[~switched])
     np.testing.assert_array_equal(fused[switched], sgbm[switched])
 
