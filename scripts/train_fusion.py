@@ -18,8 +18,10 @@ import argparse
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from casstereo_core import StereoEstimator
-from casstereo_core.data import SCENE_SETS, heldout_set
+from casstereo_core.data import SCENE_SETS, StereoSample, heldout_set
 from casstereo_core.fusion import THRESHOLD, fuse, save_selector, shipped_selector_path
 from casstereo_core.fusion_training import FUSION_SEED_BASE, fusion_example, train_selector
 from casstereo_core.metrics import MetricAccumulator
@@ -33,10 +35,19 @@ KINDS = (("640x480", 640, 480, 110.0, "full"), ("512x256", 512, 256, 192.0, "ful
          ("640x480 foliage", 640, 480, 110.0, "foliage"))
 
 
-def run_pair(estimator: StereoEstimator, pair, top: float):
-    """The network's disparity and confidence and SGBM's disparity on one pair."""
+Kind = tuple[str, int, int, float, str]
+
+
+def with_sgbm(kinds: list[tuple[Kind, list[StereoSample]]], desc: str) -> list[tuple[Kind, StereoSample, np.ndarray]]:
+    """Each pair of each kind with SGBM's disparity on it, once for every preset."""
+    return [(kind, pair, SGBM.for_max_disparity(kind[3]).predict(pair.left, pair.right).disparity)
+            for kind, pairs in progress(kinds, desc=desc, unit="kind") for pair in pairs]
+
+
+def network_output(estimator: StereoEstimator, pair: StereoSample, top: float) -> tuple[np.ndarray, np.ndarray]:
+    """The network's disparity and confidence on one pair (H x W each)."""
     out = estimator.predict(pair.left, pair.right, max_disparity=top, scale="auto")
-    return out.disparity, out.confidence, SGBM.for_max_disparity(top).predict(pair.left, pair.right).disparity
+    return out.disparity, out.confidence
 
 
 def main() -> int:
@@ -62,11 +73,12 @@ def main() -> int:
         return 2
 
     examples = []
-    jobs = [(name, kind, pair) for name in estimators for i, kind in enumerate(KINDS)
-            for pair in heldout_set(args.pairs, kind[2], kind[1], kind[3], base=FUSION_SEED_BASE + 100_000 * i,
-                                    config=SCENE_SETS[kind[4]])]
-    for name, kind, pair in progress(jobs, desc="training pairs", unit="pair"):
-        disparity, confidence, sgbm = run_pair(estimators[name], pair, kind[3])
+    training = with_sgbm([(kind, heldout_set(args.pairs, kind[2], kind[1], kind[3], base=FUSION_SEED_BASE + 100_000 * i,
+                                             config=SCENE_SETS[kind[4]])) for i, kind in enumerate(KINDS)],
+                         "rendering training pairs")
+    jobs = [(name, *item) for name in estimators for item in training]
+    for name, kind, pair, sgbm in progress(jobs, desc="training pairs", unit="pair"):
+        disparity, confidence = network_output(estimators[name], pair, kind[3])
         examples.append(fusion_example(disparity, sgbm, confidence, pair.left, pair.right, pair.disparity))
     with progress(total=args.steps, desc="train selector", unit="step") as bar:
         def on_step(step: int, loss: float) -> None:
@@ -80,10 +92,11 @@ def main() -> int:
 
     thresholds = [None, *args.thresholds]
     scores = {(name, kind[0], t): MetricAccumulator() for name in estimators for kind in KINDS for t in thresholds}
-    jobs = [(name, kind, pair) for name in estimators for kind in KINDS
-            for pair in tuning_pairs(args.tuning_pairs, kind[3], size=(kind[1], kind[2]), config=SCENE_SETS[kind[4]])]
-    for i, (name, kind, pair) in enumerate(progress(jobs, desc="tuning pairs", unit="pair")):
-        disparity, confidence, sgbm = run_pair(estimators[name], pair, kind[3])
+    tuning = with_sgbm([(kind, tuning_pairs(args.tuning_pairs, kind[3], size=(kind[1], kind[2]),
+                                            config=SCENE_SETS[kind[4]])) for kind in KINDS], "rendering tuning pairs")
+    jobs = [(name, *item) for name in estimators for item in tuning]
+    for i, (name, kind, pair, sgbm) in enumerate(progress(jobs, desc="tuning pairs", unit="pair")):
+        disparity, confidence = network_output(estimators[name], pair, kind[3])
         for t in thresholds:
             out = disparity if t is None else fuse(disparity, sgbm, confidence, pair.left, pair.right, selector, t)[0]
             scores[(name, kind[0], t)].add(f"pair {i}", out, pair.disparity)
